@@ -1,0 +1,7 @@
+"""``python -m segtopo`` runs the command line."""
+
+import sys
+
+from segtopo.cli import main
+
+sys.exit(main())
