@@ -1,0 +1,1 @@
+"""Figures drawn from the tables the stages return (matplotlib, Agg backend)."""

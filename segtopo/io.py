@@ -1,0 +1,554 @@
+"""Reading and writing images, label images and the file layouts of the ecosystem.
+
+Supported inputs
+----------------
+* 2D images and stacks in TIFF, OME-TIFF and ImageJ hyperstacks (via tifffile), and PNG
+  (via OpenCV). Axes (T, Z, C, Y, X) come from the file's metadata; pass ``axes=`` to
+  override. Z-stacks are reduced to a surface projection frame by frame (``"max"``, or
+  ``"mean"``); pixel size and frame interval come from the metadata when present.
+* Label images: integer images with one value per cell, 0 = membrane / background.
+  Cellpose-style masks (``*_masks.tif`` / ``*_masks.png``) are label images.
+* Tissue Analyzer / Packing Analyzer folders: one sub-folder per image,
+  ``<dir>/<name>/handCorrection.tif`` (or ``.png``), 8-bit, membrane = 255, cells are the
+  4-connected regions of 0; RGB files are read from channel 0.
+
+Frames are read one at a time (:func:`iter_frames`), so a long stack never sits whole in
+memory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from segtopo._atomic import write_tiff
+from segtopo._validate import InputError, check_choice, check_labels
+
+__all__ = [
+    "ImageInfo",
+    "image_info",
+    "iter_frames",
+    "read_image",
+    "read_labels",
+    "iter_label_frames",
+    "write_labels",
+    "labels_from_skeleton",
+    "skeleton_from_labels",
+    "read_tissue_analyzer",
+    "write_tissue_analyzer",
+    "find_tissue_analyzer",
+    "list_frame_files",
+]
+
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png")
+_PROJECTIONS = ("max", "mean", "none")
+_TA_NAMES = ("handCorrection.tif", "handCorrection.png")
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageInfo:
+    """What a file holds, read from its metadata without loading the pixels.
+
+    Attributes
+    ----------
+    path : Path
+    axes : str
+        Axes of the stored series, e.g. ``"TYX"`` or ``"TZCYX"`` (``S`` = RGB samples).
+    shape : tuple of int
+    dtype : numpy.dtype
+    n_frames : int
+        Number of (T) frames; 1 for a single image.
+    pixel_size : float or None
+        Microns per pixel, when the metadata says.
+    frame_interval : float or None
+        Seconds between frames, when the metadata says.
+    """
+
+    path: Path
+    axes: str
+    shape: tuple
+    dtype: np.dtype
+    n_frames: int
+    pixel_size: float | None
+    frame_interval: float | None
+
+
+def _check_file(path) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder; check the path")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; give an image file (or use the folder commands)")
+    if path.suffix.lower() not in IMAGE_SUFFIXES:
+        raise InputError(
+            f"{path}: unsupported file type {path.suffix!r}; give a TIFF (.tif/.tiff) or PNG"
+        )
+    return path
+
+
+def _tiff_pixel_size(tif) -> float | None:
+    page = tif.pages[0]
+    tags = page.tags
+    if tif.is_ome and tif.ome_metadata:
+        m = re.search(r'PhysicalSizeX="([0-9.eE+-]+)"', tif.ome_metadata)
+        unit = re.search(r'PhysicalSizeXUnit="([^"]+)"', tif.ome_metadata)
+        if m:
+            size = float(m.group(1))
+            scale = {"nm": 1e-3, "mm": 1e3, "cm": 1e4, "m": 1e6}.get(unit.group(1) if unit else "", 1)
+            return size * scale if size > 0 else None
+    if "XResolution" not in tags:
+        return None
+    num, den = tags["XResolution"].value
+    if num <= 0 or den <= 0 or (num == 1 and den == 1):
+        return None
+    px_per_unit = num / den
+    unit = None
+    if tif.is_imagej and tif.imagej_metadata:
+        unit = str(tif.imagej_metadata.get("unit", "")).lower()
+    res_unit = tags["ResolutionUnit"].value if "ResolutionUnit" in tags else 1
+    if unit in ("micron", "um", "µm", "\\u00b5m", "microns"):
+        return 1.0 / px_per_unit
+    if unit == "nm":
+        return 1e-3 / px_per_unit
+    if unit == "mm":
+        return 1e3 / px_per_unit
+    if unit == "cm" or (unit is None and res_unit == 3):
+        return 1e4 / px_per_unit
+    if unit is None and res_unit == 2:  # inch
+        return 25400.0 / px_per_unit
+    return None
+
+
+def _tiff_frame_interval(tif) -> float | None:
+    if tif.is_imagej and tif.imagej_metadata and "finterval" in tif.imagej_metadata:
+        value = float(tif.imagej_metadata["finterval"])
+        return value if value > 0 else None
+    if tif.is_ome and tif.ome_metadata:
+        m = re.search(r'TimeIncrement="([0-9.eE+-]+)"', tif.ome_metadata)
+        if m and float(m.group(1)) > 0:
+            return float(m.group(1))
+    return None
+
+
+def _open_tiff(path: Path):
+    import tifffile
+
+    try:
+        tif = tifffile.TiffFile(path)
+        series = tif.series[0]
+        _ = series.shape
+    except Exception as exc:  # tifffile raises many types for broken files
+        raise InputError(
+            f"{path}: not a readable TIFF ({type(exc).__name__}: {exc}); "
+            "check that the file is complete and re-export it"
+        ) from None
+    return tif, series
+
+
+def _resolve_axes(stored: str, shape: tuple, axes: str | None, path: Path) -> str:
+    """Map tifffile's axes letters onto T, Z, C, S, Y, X."""
+    if axes is not None:
+        axes = axes.upper()
+        if len(axes) != len(shape) or not set(axes) <= set("TZCSYX") or len(set(axes)) != len(axes):
+            raise InputError(
+                f"{path}: axes {axes!r} do not fit the data of shape {shape}; give one letter "
+                "per dimension from T, Z, C, Y, X (e.g. --axes TYX)"
+            )
+        return axes
+    # tifffile uses I (generic sequence) and Q (unknown); treat a leading one as time
+    mapped = stored.replace("I", "T").replace("Q", "T")
+    if len(set(mapped)) != len(mapped):
+        raise InputError(
+            f"{path}: cannot tell the axes of shape {shape} (metadata says {stored!r}); "
+            "give them with axes= / --axes, e.g. TZYX"
+        )
+    return mapped
+
+
+def image_info(path, *, axes: str | None = None) -> ImageInfo:
+    """Describe an image file (axes, shape, frames, pixel size, interval) without reading it.
+
+    Parameters
+    ----------
+    path : str or Path
+        TIFF, OME-TIFF, ImageJ hyperstack or PNG.
+    axes : str, optional
+        Override of the stored axes, one letter per dimension from ``TZCYX``.
+
+    Returns
+    -------
+    ImageInfo
+    """
+    path = _check_file(path)
+    if path.suffix.lower() == ".png":
+        img = _read_png(path)
+        ax = axes.upper() if axes else ("YXS" if img.ndim == 3 else "YX")
+        return ImageInfo(path, ax, img.shape, img.dtype, 1, None, None)
+    tif, series = _open_tiff(path)
+    with tif:
+        ax = _resolve_axes(series.axes, series.shape, axes, path)
+        n_frames = series.shape[ax.index("T")] if "T" in ax else 1
+        return ImageInfo(
+            path, ax, tuple(series.shape), np.dtype(series.dtype), int(n_frames),
+            _tiff_pixel_size(tif), _tiff_frame_interval(tif),
+        )
+
+
+def _read_png(path: Path) -> np.ndarray:
+    import cv2
+
+    data = np.fromfile(path, dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise InputError(f"{path}: not a readable PNG; check that the file is complete")
+    if img.ndim == 3:
+        img = img[..., ::-1][..., :3] if img.shape[2] >= 3 else img  # BGR(A) -> RGB
+        img = np.ascontiguousarray(img)
+    return img
+
+
+def _reduce_plane(plane: np.ndarray, axes: str, *, projection: str, channel: int, path):
+    """Reduce one (Z, C, S, Y, X)-subset array to (Y, X)."""
+    for letter in ("C", "S"):
+        if letter in axes:
+            i = axes.index(letter)
+            if not 0 <= channel < plane.shape[i]:
+                raise InputError(
+                    f"{path}: channel {channel} does not exist (the file has "
+                    f"{plane.shape[i]}); choose --channel between 0 and {plane.shape[i] - 1}"
+                )
+            plane = np.take(plane, channel, axis=i)
+            axes = axes.replace(letter, "")
+    if "Z" in axes:
+        i = axes.index("Z")
+        if projection == "none" and plane.shape[i] > 1:
+            raise InputError(
+                f"{path}: has {plane.shape[i]} z-slices; choose a projection "
+                "(projection='max' or 'mean', --projection max)"
+            )
+        plane = plane.max(axis=i) if projection in ("max", "none") else plane.mean(axis=i)
+        axes = axes.replace("Z", "")
+    return plane
+
+
+def iter_frames(
+    path, *, axes: str | None = None, projection: str = "max", channel: int = 0
+) -> Iterator[np.ndarray]:
+    """Yield the 2D (Y, X) frames of an image file one at a time.
+
+    Parameters
+    ----------
+    path : str or Path
+        TIFF / OME-TIFF / ImageJ hyperstack / PNG.
+    axes : str, optional
+        Override of the stored axes (letters from ``TZCYX``).
+    projection : {"max", "mean", "none"}
+        How a Z-stack is reduced to a surface image: the maximum-intensity projection
+        (default) or the mean; ``"none"`` makes a Z-stack an error.
+    channel : int
+        Which channel (C or RGB sample) to read.
+
+    Yields
+    ------
+    frame : (Y, X) ndarray
+        In the file's dtype (the mean projection gives float64). Never rescaled.
+    """
+    check_choice(projection, _PROJECTIONS, name="projection")
+    path = _check_file(path)
+    if path.suffix.lower() == ".png":
+        img = _read_png(path)
+        ax = axes.upper() if axes else ("YXS" if img.ndim == 3 else "YX")
+        yield _reduce_plane(img, ax, projection=projection, channel=channel, path=path)
+        return
+    tif, series = _open_tiff(path)
+    with tif:
+        ax = _resolve_axes(series.axes, series.shape, axes, path)
+        if "Y" not in ax or "X" not in ax:
+            raise InputError(f"{path}: axes {ax!r} have no Y and X; give --axes")
+        shape = series.shape
+        yx = [i for i, a in enumerate(ax) if a in "YXS"]
+        if yx != list(range(len(ax) - len(yx), len(ax))):
+            raise InputError(
+                f"{path}: axes {ax!r} do not end with the image plane (Y, X); re-save the "
+                "stack in T, Z, C, Y, X order"
+            )
+        outer_axes = ax[: len(ax) - len(yx)]
+        outer_shape = shape[: len(outer_axes)]
+        n_pages = int(np.prod(outer_shape, dtype=np.int64)) if outer_shape else 1
+        pages = series.pages
+        if len(pages) != n_pages:
+            # a series whose pages do not map one-to-one onto planes: read it whole
+            data = series.asarray()
+            planes = data.reshape((n_pages, *shape[len(outer_axes):]))
+            get_plane = planes.__getitem__
+        else:
+            def get_plane(k):
+                try:
+                    return pages[k].asarray()
+                except Exception as exc:
+                    raise InputError(
+                        f"{path}: plane {k} cannot be read ({type(exc).__name__}: {exc}); "
+                        "the file may be truncated: re-export it"
+                    ) from None
+        n_t = outer_shape[outer_axes.index("T")] if "T" in outer_axes else 1
+        per_t = n_pages // n_t
+        inner_axes = outer_axes.replace("T", "")
+        inner_shape = tuple(s for a, s in zip(outer_axes, outer_shape) if a != "T")
+        if "T" in outer_axes and outer_axes.index("T") != 0:
+            raise InputError(
+                f"{path}: time is not the outermost axis ({ax!r}); re-save as T, Z, C, Y, X"
+            )
+        for t in range(n_t):
+            stack = np.stack([get_plane(t * per_t + k) for k in range(per_t)])
+            stack = stack.reshape(inner_shape + stack.shape[1:])
+            yield _reduce_plane(
+                stack, inner_axes + ax[len(outer_axes):], projection=projection,
+                channel=channel, path=path,
+            )
+
+
+def read_image(path, *, axes: str | None = None, projection: str = "max", channel: int = 0):
+    """Read an image file whole: (Y, X) for one frame, (T, Y, X) for a time-lapse.
+
+    See :func:`iter_frames` for the parameters. Prefer :func:`iter_frames` for long stacks.
+
+    Returns
+    -------
+    image : (Y, X) or (T, Y, X) ndarray
+    """
+    frames = list(iter_frames(path, axes=axes, projection=projection, channel=channel))
+    return frames[0] if len(frames) == 1 else np.stack(frames)
+
+
+def read_labels(path, *, axes: str | None = None, background: int = 0) -> np.ndarray:
+    """Read a label image or label stack (integer; 0 = membrane / background).
+
+    Tissue Analyzer folders are accepted too (see :func:`read_tissue_analyzer`).
+
+    Returns
+    -------
+    labels : (Y, X) or (T, Y, X) ndarray of int
+    """
+    frames = list(iter_label_frames(path, axes=axes, background=background))
+    return frames[0] if len(frames) == 1 else np.stack(frames)
+
+
+def iter_label_frames(path, *, axes: str | None = None, background: int = 0):
+    """Yield the 2D label images of a label file, label stack, folder of frames or TA folder.
+
+    Parameters
+    ----------
+    path : str or Path
+        A label image (TIFF/PNG, e.g. Cellpose ``*_masks.tif``), a (T, Y, X) label stack,
+        a folder of per-frame label images (sorted by name), or a Tissue Analyzer folder.
+    axes : str, optional
+        Axes override for stacks.
+    background : int
+        Only checked here to be a non-negative integer; it is used by the topology stage.
+
+    Yields
+    ------
+    labels : (Y, X) ndarray of int
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder; check the path")
+    if int(background) < 0:
+        raise InputError(f"background label must be >= 0, got {background}")
+    if path.is_dir():
+        ta = find_tissue_analyzer(path)
+        if ta:
+            for name in ta:
+                yield read_tissue_analyzer(path / name)
+            return
+        files = list_frame_files(path)
+        shape = None
+        for f in files:
+            for lab in iter_label_frames(f, axes=axes, background=background):
+                if shape is not None and lab.shape != shape:
+                    raise InputError(
+                        f"{f}: frame of shape {lab.shape} differs from the earlier frames "
+                        f"{shape}; all frames of a time-lapse must have one shape"
+                    )
+                shape = lab.shape
+                yield lab
+        return
+    info = image_info(path, axes=axes)
+    if "C" in info.axes or "S" in info.axes:
+        raise InputError(
+            f"{path}: has colour channels (axes {info.axes}); a label image has one integer "
+            "per pixel: export the labels as a single-channel integer image"
+        )
+    if "Z" in info.axes:
+        raise InputError(f"{path}: label stacks with Z are not supported; give 2D labels per frame")
+    for lab in iter_frames(path, axes=axes):
+        yield check_labels(lab, source=path)
+
+
+def list_frame_files(folder) -> list[Path]:
+    """Return the image files of a folder sorted by name (natural order of numbers).
+
+    Raises InputError when the folder has none, or when the numbered frames skip a number.
+    """
+    folder = Path(folder)
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    files = [p for p in files if not p.name.startswith(".")]
+    if not files:
+        raise InputError(
+            f"{folder}: no .tif/.tiff/.png images in this folder; point to a folder of frames"
+        )
+
+    def key(p: Path):
+        return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", p.name)]
+
+    files.sort(key=key)
+    numbers = []
+    for p in files:
+        m = re.findall(r"(\d+)", p.stem)
+        numbers.append(int(m[-1]) if m else None)
+    if len(files) > 1 and None not in numbers:
+        steps = np.diff(numbers)
+        if np.any(steps != 1):
+            gap = int(np.argmax(steps != 1))
+            raise InputError(
+                f"{folder}: frame files are not consecutive ({files[gap].name} is followed by "
+                f"{files[gap + 1].name}); add the missing frames or renumber them"
+            )
+    return files
+
+
+def write_labels(path, labels, *, imagej: bool = True) -> Path:
+    """Write a label image or (T, Y, X) label stack as a compressed integer TIFF, atomically.
+
+    The dtype is the smallest of uint16 / uint32 that holds the labels.
+    """
+    labels = check_labels(labels, ndim=(2, 3))
+    dtype = np.uint16 if labels.max(initial=0) < 2**16 else np.uint32
+    kwargs = {}
+    if imagej and dtype == np.uint16:
+        kwargs = {"imagej": True, "metadata": {"axes": "TYX" if labels.ndim == 3 else "YX"}}
+        kwargs["compression"] = None
+    return write_tiff(path, labels.astype(dtype, copy=False), **kwargs)
+
+
+def labels_from_skeleton(skeleton, *, source=None) -> np.ndarray:
+    """Label the cells of a membrane skeleton (Tissue Analyzer convention).
+
+    Parameters
+    ----------
+    skeleton : (Y, X) or (Y, X, 3|4) ndarray
+        Membrane = non-zero (255 in Tissue Analyzer), cells = the 4-connected regions of 0.
+        RGB(A) input is read from channel 0.
+
+    Returns
+    -------
+    labels : (Y, X) ndarray of int32
+        0 on the membrane, 1..N for the cells in raster order.
+    """
+    sk = np.asarray(skeleton)
+    if sk.ndim == 3 and sk.shape[2] in (3, 4):
+        sk = sk[..., 0]
+    if sk.ndim != 2:
+        raise InputError(
+            f"{source or 'skeleton'}: expected a 2D membrane skeleton, got shape {sk.shape}"
+        )
+    cells = sk == 0
+    labels, n = ndi.label(cells, structure=ndi.generate_binary_structure(2, 1))
+    if n == 0:
+        raise InputError(
+            f"{source or 'skeleton'}: has no cells (no pixel is 0); Tissue Analyzer skeletons "
+            "have membrane = 255 and cells = 0"
+        )
+    return labels.astype(np.int32, copy=False)
+
+
+def skeleton_from_labels(labels) -> np.ndarray:
+    """Return an 8-bit Tissue Analyzer skeleton (membrane 255) separating every cell.
+
+    Pixels on a boundary between two labels (or between a label and 0) become membrane, so
+    that the 4-connected regions of 0 are the cells again. The membrane is 1 pixel wide where
+    the labels touch directly.
+    """
+    labels = check_labels(labels)
+    membrane = labels == 0
+    # a pixel becomes membrane when its right or lower neighbour has a larger label
+    right = labels[:, :-1] != labels[:, 1:]
+    down = labels[:-1, :] != labels[1:, :]
+    diag = labels[:-1, :-1] != labels[1:, 1:]
+    anti = labels[:-1, 1:] != labels[1:, :-1]
+    membrane[:, :-1] |= right
+    membrane[:-1, :] |= down
+    membrane[:-1, :-1] |= diag
+    membrane[:-1, 1:] |= anti
+    return np.where(membrane, 255, 0).astype(np.uint8)
+
+
+def find_tissue_analyzer(folder) -> list[str]:
+    """Return the names of the Tissue Analyzer image folders inside ``folder`` (sorted).
+
+    A folder counts when it holds ``handCorrection.tif`` or ``handCorrection.png``. When
+    ``folder`` itself is such an image folder, ``["."]`` is returned.
+    """
+    folder = Path(folder)
+    if any((folder / n).is_file() for n in _TA_NAMES):
+        return ["."]
+    names = [
+        d.name for d in folder.iterdir()
+        if d.is_dir() and any((d / n).is_file() for n in _TA_NAMES)
+    ]
+    return sorted(names, key=lambda s: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)])
+
+
+def read_tissue_analyzer(folder) -> np.ndarray:
+    """Read the hand-corrected skeleton of one Tissue Analyzer image folder as labels.
+
+    Parameters
+    ----------
+    folder : str or Path
+        ``<dir>/<name>/`` holding ``handCorrection.tif`` (or ``.png``).
+
+    Returns
+    -------
+    labels : (Y, X) ndarray of int32
+        See :func:`labels_from_skeleton`.
+    """
+    folder = Path(folder)
+    for n in _TA_NAMES:
+        f = folder / n
+        if f.is_file():
+            frame = next(iter_frames(f))
+            return labels_from_skeleton(frame, source=f)
+    raise InputError(
+        f"{folder}: no handCorrection.tif or handCorrection.png; a Tissue Analyzer folder has "
+        "one sub-folder per image holding its hand-corrected skeleton"
+    )
+
+
+def write_tissue_analyzer(folder, name: str, labels_or_skeleton) -> Path:
+    """Write ``<folder>/<name>/handCorrection.tif`` (8-bit, membrane 255) for Tissue Analyzer.
+
+    Parameters
+    ----------
+    folder : str or Path
+    name : str
+        The image name (the sub-folder).
+    labels_or_skeleton : (Y, X) ndarray
+        A label image (converted with :func:`skeleton_from_labels`) or an 8-bit skeleton with
+        values 0 and 255.
+
+    Returns
+    -------
+    Path of the written file.
+    """
+    arr = np.asarray(labels_or_skeleton)
+    if arr.dtype == np.uint8 and set(np.unique(arr).tolist()) <= {0, 255}:
+        sk = arr
+    else:
+        sk = skeleton_from_labels(arr)
+    out = Path(folder) / name / "handCorrection.tif"
+    return write_tiff(out, sk, compression=None)
