@@ -283,7 +283,13 @@ def iter_frames(
         pages = series.pages
         if len(pages) != n_pages:
             # a series whose pages do not map one-to-one onto planes: read it whole
-            data = series.asarray()
+            try:
+                data = series.asarray()
+            except Exception as exc:
+                raise InputError(
+                    f"{path}: the pixel data cannot be read ({type(exc).__name__}: {exc}); "
+                    "the file may be truncated: re-export it"
+                ) from None
             planes = data.reshape((n_pages, *shape[len(outer_axes):]))
             get_plane = planes.__getitem__
         else:

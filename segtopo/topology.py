@@ -77,6 +77,9 @@ def _compact(labels: np.ndarray):
     if top < 2**31:
         return labels, None, top
     uniq, inv = np.unique(labels, return_inverse=True)
+    if uniq[0] != 0:  # keep 0 meaning membrane / background
+        uniq = np.concatenate([np.zeros(1, uniq.dtype), uniq])
+        inv = inv + 1
     return inv.reshape(labels.shape), uniq, len(uniq) - 1
 
 

@@ -1,0 +1,160 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from segtopo import stats
+from segtopo._validate import InputError
+
+
+def cells_from(ns, border=None, frame=0):
+    ns = np.asarray(ns)
+    return pd.DataFrame({"frame": frame, "label": np.arange(1, ns.size + 1), "n_neighbors": ns,
+                         "is_border": np.zeros(ns.size, bool) if border is None else border,
+                         "area": 100 + 10 * (ns - 6)})
+
+
+def test_cedh_counts_fractions_and_intervals():
+    cells = cells_from([4, 5, 5, 6, 6, 6, 7, 3, 10], border=[0, 0, 0, 0, 0, 0, 0, 0, 1])
+    t = stats.cedh(cells)
+    pooled = t[t.frame == -1].set_index("n_neighbors")
+    assert list(pooled.index) == [3, 4, 5, 6, 7, 8, 9]  # widened to 3, border 10 left out
+    assert pooled["count"].sum() == 8
+    assert pooled.fraction[6] == pytest.approx(3 / 8)
+    assert (pooled.ci_low <= pooled.fraction).all() and (pooled.fraction <= pooled.ci_high).all()
+    lo, hi = stats.wilson_interval(3, 8)
+    assert pooled.ci_low[6] == pytest.approx(lo) and pooled.ci_high[6] == pytest.approx(hi)
+
+
+def test_wilson_interval_known_value():
+    lo, hi = stats.wilson_interval(10, 100)
+    assert lo == pytest.approx(0.0552, abs=1e-4) and hi == pytest.approx(0.1744, abs=1e-4)
+
+
+def test_cedh_per_frame_and_pooled():
+    a = cells_from([5, 6, 6, 7], frame=0)
+    b = cells_from([6, 6], frame=3)
+    t = stats.cedh(pd.concat([a, b]))
+    assert set(t.frame) == {0, 3, -1}
+    assert t[(t.frame == 3) & (t.n_neighbors == 6)].fraction.item() == 1.0
+    assert t[(t.frame == -1) & (t.n_neighbors == 6)].fraction.item() == pytest.approx(4 / 6)
+
+
+def test_cedh_fixed_classes_keep_fractions_over_all_cells():
+    t = stats.cedh(cells_from([3, 6, 6, 6]), classes=(4, 9))
+    pooled = t[t.frame == -1].set_index("n_neighbors")
+    assert list(pooled.index) == [4, 5, 6, 7, 8, 9]
+    assert pooled.fraction[6] == pytest.approx(0.75)
+
+
+def test_cedh_needs_the_columns():
+    with pytest.raises(InputError, match="lacks column"):
+        stats.cedh(pd.DataFrame({"n_neighbors": [6]}))
+
+
+def test_lewis_law_recovers_a_linear_area_law():
+    ns = np.repeat(np.arange(3, 10), 50)  # mean 6, as Lewis's law assumes
+    cells = cells_from(ns)
+    cells["area"] = 100 * (1 + 0.2 * (ns - 6))
+    fit = stats.fit_lewis(stats.lewis_law(cells))
+    assert fit["slope"] == pytest.approx(0.2, rel=1e-9)
+
+
+def test_aboav_weaire_on_a_hexagonal_lattice_neighbourhood():
+    # a 7-cell flower: centre hexagon, six neighbours with 3 contacts each (all border)
+    cells = pd.DataFrame({"label": np.arange(1, 8), "n_neighbors": [6, 3, 3, 3, 3, 3, 3],
+                          "is_border": [False] + [True] * 6})
+    pairs = pd.DataFrame({"label_a": [1] * 6 + [2, 3, 4, 5, 6, 2],
+                          "label_b": [2, 3, 4, 5, 6, 7, 3, 4, 5, 6, 7, 7]})
+    table, fit = stats.aboav_weaire(cells, pairs)
+    assert table.set_index("n_neighbors").m[6] == 3.0
+
+
+def simulated_tracks(lam, a, n_cells=4000, n_frames=30, seed=0):
+    """Cells with a class drawn each frame; an n-sided cell divides w.p. a*exp(lam*n)."""
+    rng = np.random.default_rng(seed)
+    ids = np.arange(1, n_cells + 1)
+    parents = np.zeros(n_cells, np.int64)
+    next_id = n_cells + 1
+    rows = []
+    for t in range(n_frames):
+        n = rng.integers(4, 10, ids.size)
+        rows.append(pd.DataFrame({"frame": t, "track_id": ids, "parent_track_id": parents,
+                                  "n_neighbors": n, "is_border": False}))
+        divide = rng.random(ids.size) < a * np.exp(lam * n)
+        k = int(divide.sum())
+        daughters = np.arange(next_id, next_id + 2 * k)
+        next_id += 2 * k
+        ids, parents = (np.concatenate([ids[~divide], daughters]),
+                        np.concatenate([parents[~divide], np.repeat(ids[divide], 2)]))
+    return pd.concat(rows, ignore_index=True)
+
+
+def test_sigma_fit_recovers_the_exponential_law():
+    tracks = simulated_tracks(0.9, 2e-5, n_cells=20000)
+    sigma = stats.sigma_table(tracks, frame_interval=600)
+    assert (sigma.cells > 0).all()
+    fit = stats.fit_sigma(sigma)
+    assert fit["success"]
+    assert abs(fit["lambda"] - 0.9) < 3 * fit["lambda_se"]
+    assert fit["lambda_ci_low"] < 0.9 < fit["lambda_ci_high"]
+    assert fit["A"] == pytest.approx(2e-5, rel=0.5)
+    assert sigma.rate_per_hour.iloc[-1] == pytest.approx(sigma.fraction.iloc[-1] * 6)
+
+
+def test_sigma_counts_trials_and_divisions_exactly():
+    tracks = pd.DataFrame({
+        "frame":           [0, 1, 0, 1, 2, 2, 0],
+        "track_id":        [1, 1, 2, 2, 3, 4, 5],
+        "parent_track_id": [0, 0, 0, 0, 2, 2, 0],
+        "n_neighbors":     [6, 7, 5, 6, 5, 5, 6],
+        "is_border":       [False] * 7,
+    })
+    sigma = stats.sigma_table(tracks).set_index("n_neighbors")
+    # trials: track1 f0 (6, continues); track2 f0 (5, continues), f1 (6, divides);
+    # track1 f1 and tracks 3-5 have no observed fate (end of movie or track ends)
+    assert sigma.cells[6] == 2 and sigma.divisions[6] == 1
+    assert sigma.cells[5] == 1 and sigma.divisions[5] == 0
+    assert sigma.cells[7] == 0
+    back2 = stats.sigma_table(tracks, lookback=2).set_index("n_neighbors")
+    assert back2.divisions[5] == 1  # class taken one frame earlier
+
+
+def test_sigma_fit_reports_failure_instead_of_inventing_lambda():
+    sigma = pd.DataFrame({"n_neighbors": [5, 6, 7], "cells": [10, 10, 10],
+                          "divisions": [0, 0, 0]})
+    fit = stats.fit_sigma(sigma)
+    assert not fit["success"] and np.isnan(fit["lambda"]) and "no divisions" in fit["message"]
+    one_end = sigma.assign(divisions=[0, 0, 4])
+    assert "diverges" in stats.fit_sigma(one_end)["message"]
+
+
+def test_a_n_counts_gains_and_losses_per_cell_frame():
+    tracks = pd.DataFrame({
+        "frame": [0, 1, 0, 1, 0, 1, 0, 1],
+        "track_id": [1, 1, 2, 2, 3, 3, 4, 4],
+        "parent_track_id": 0,
+        "n_neighbors": [6, 7, 6, 5, 5, 6, 7, 6],
+        "is_border": False,
+    })
+    t1 = pd.DataFrame({"frame": [1, 1], "track_a": [1, 2], "track_b": [3, 4],
+                       "kind": ["gained", "lost"]})
+    a = stats.a_n_table(tracks, t1).set_index("n_neighbors")
+    assert a.cells[6] == 2 and a.gains[6] == 1 and a.losses[6] == 1
+    assert a.a_plus[5] == 1.0 and a.a_minus[7] == 1.0
+    ok = a.dropna()
+    assert (ok.a_plus_ci_low <= ok.a_plus).all() and (ok.a_plus <= ok.a_plus_ci_high).all()
+
+
+def test_a_n_rejects_unknown_kinds():
+    tracks = pd.DataFrame({"frame": [0], "track_id": [1], "parent_track_id": [0],
+                           "n_neighbors": [6], "is_border": [False]})
+    with pytest.raises(InputError, match="kind must be"):
+        stats.a_n_table(tracks, pd.DataFrame({"frame": [1], "track_a": [1], "track_b": [2],
+                                              "kind": ["swapped"]}))
+
+
+def test_duplicate_track_frames_are_an_error():
+    tracks = pd.DataFrame({"frame": [0, 0], "track_id": [1, 1], "parent_track_id": [0, 0],
+                           "n_neighbors": [6, 6], "is_border": [False, False]})
+    with pytest.raises(InputError, match="appears twice"):
+        stats.sigma_table(tracks)
