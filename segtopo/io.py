@@ -99,7 +99,8 @@ def _tiff_pixel_size(tif) -> float | None:
         unit = re.search(r'PhysicalSizeXUnit="([^"]+)"', tif.ome_metadata)
         if m:
             size = float(m.group(1))
-            scale = {"nm": 1e-3, "mm": 1e3, "cm": 1e4, "m": 1e6}.get(unit.group(1) if unit else "", 1)
+            scales = {"nm": 1e-3, "mm": 1e3, "cm": 1e4, "m": 1e6}
+            scale = scales.get(unit.group(1) if unit else "", 1)
             return size * scale if size > 0 else None
     if "XResolution" not in tags:
         return None
@@ -304,7 +305,7 @@ def iter_frames(
         n_t = outer_shape[outer_axes.index("T")] if "T" in outer_axes else 1
         per_t = n_pages // n_t
         inner_axes = outer_axes.replace("T", "")
-        inner_shape = tuple(s for a, s in zip(outer_axes, outer_shape) if a != "T")
+        inner_shape = tuple(s for a, s in zip(outer_axes, outer_shape, strict=True) if a != "T")
         if "T" in outer_axes and outer_axes.index("T") != 0:
             raise InputError(
                 f"{path}: time is not the outermost axis ({ax!r}); re-save as T, Z, C, Y, X"
@@ -507,7 +508,8 @@ def find_tissue_analyzer(folder) -> list[str]:
         d.name for d in folder.iterdir()
         if d.is_dir() and any((d / n).is_file() for n in _TA_NAMES)
     ]
-    return sorted(names, key=lambda s: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)])
+    return sorted(names, key=lambda s: [int(t) if t.isdigit() else t
+                                        for t in re.split(r"(\d+)", s)])
 
 
 def read_tissue_analyzer(folder) -> np.ndarray:

@@ -53,7 +53,8 @@ def _require(table: pd.DataFrame, columns, *, name: str):
     missing = [c for c in columns if c not in table.columns]
     if missing:
         raise InputError(
-            f"{name} lacks column(s) {', '.join(missing)}; it has {', '.join(map(str, table.columns))}"
+            f"{name} lacks column(s) {', '.join(missing)}; "
+            f"it has {', '.join(map(str, table.columns))}"
         )
 
 

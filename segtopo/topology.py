@@ -128,7 +128,8 @@ def neighbor_pairs(labels, *, background: int = 0, min_contact: int = 1) -> pd.D
     lo, hi, counts = lo[keep], hi[keep], counts[keep]
     dtype = labels.dtype if np.issubdtype(labels.dtype, np.integer) else np.int64
     return pd.DataFrame(
-        {C.LABEL_A: lo.astype(dtype), C.LABEL_B: hi.astype(dtype), C.CONTACT: counts.astype(np.int64)}
+        {C.LABEL_A: lo.astype(dtype), C.LABEL_B: hi.astype(dtype),
+         C.CONTACT: counts.astype(np.int64)}
     )
 
 

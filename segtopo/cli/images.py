@@ -43,7 +43,8 @@ def register(sub) -> None:
         description="Measure a label image, a (T, Y, X) label stack, a folder of label "
         "frames or a Tissue Analyzer folder: one row per cell and frame.",
     )
-    m.add_argument("labels", type=Path, help="label image / stack / folder / Tissue Analyzer folder")
+    m.add_argument("labels", type=Path,
+                   help="label image / stack / folder / Tissue Analyzer folder")
     m.add_argument("-o", "--output", type=Path, required=True, help="output CSV (cells)")
     m.add_argument("--background", type=int, default=0,
                    help="label of the outside region besides 0 (e.g. 1)")
@@ -84,7 +85,7 @@ def _segment(args: argparse.Namespace) -> int:
     import tifffile
 
     n = 0
-    with atomic_path(args.output) as tmp, tifffile.TiffWriter(tmp, imagej=True) as tw:
+    with atomic_path(args.output) as tmp, tifffile.TiffWriter(tmp) as tw:
         for frame in frames:
             labels = segment.segment(frame, cell_diameter=diameter, **extra)
             if labels.max(initial=0) >= 2**16:
@@ -92,7 +93,7 @@ def _segment(args: argparse.Namespace) -> int:
                     f"{args.image}: frame {n} has {labels.max()} cells, more than a 16-bit "
                     "label TIFF holds; split the image into tiles"
                 )
-            tw.write(labels.astype(np.uint16), contiguous=True, metadata={"axes": "TYX"})
+            tw.write(labels.astype(np.uint16), contiguous=True)
             n += 1
             print(f"\rsegment: frame {n}/{info.n_frames}", end="", file=sys.stderr)
     print(file=sys.stderr)
