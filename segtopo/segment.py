@@ -1,0 +1,836 @@
+"""Seeded watershed segmentation of membrane images, with manual corrections.
+
+The convention is a bright membrane (junction) marker on darker cells; pass
+``invert=True`` for dark membranes on bright cells. :func:`segment` returns an
+``int32`` label image: 0 is membrane / background, every cell is one positive
+integer. By default cells touch each other directly (as in hand-made label
+images such as the embryo ground truth); ``watershed_line=True`` separates them
+by 1-pixel membrane lines of label 0 instead. ``segtopo.topology`` counts
+neighbours in both layouts; measured on the embryo ground truth, direct contact
+reproduces the manual neighbour counts better (watershed lines break some
+contacts at four-cell vertices).
+
+The algorithm; every scale derives from the expected cell diameter ``D``
+(estimated from the image when not given, :func:`estimate_cell_diameter`):
+
+1. *Background and contrast flattening*: subtract a Gaussian background of
+   scale ``D`` and divide by the local root-mean-square contrast at the same
+   scale, so dim and bright parts of the tissue carry the same membrane
+   contrast; ``h`` and ``merge_threshold`` are in these units.
+2. *Coarse pass* on a grid where cells are 10-20 pixels across (blocks of
+   ``k = D // 10`` pixels, 1 <= k <= 4): Gaussian smoothing of
+   ``sigma = D / 12``; seeds = the h-minima (one per connected blob) or the
+   user's seed image; watershed (``skimage.segmentation.watershed``).
+3. *Clean-up*: neighbouring regions whose shared boundary is brighter than
+   the darker-half mean of their interiors by less than ``merge_threshold`` x
+   the image's median boundary contrast are merged (a cell split by noise),
+   and regions smaller than ``min_area`` join the neighbour across their
+   weakest boundary.
+4. *Manual corrections* (optional), applied to the coarse cells.
+5. *Fine pass* at full resolution: every cell is eroded to a core
+   (``D / 24`` px, plus ``k // 2``) and only the band between cores is flooded
+   again on a lightly smoothed image (``sigma = D / 24``), which puts the
+   boundaries, and so the four-cell vertices, on the membrane ridges.
+6. *Edge fragments*: cells cut by the image edge, smaller than
+   ``edge_fragments`` x the median cell area and at least 5 px thick, become
+   background 0 (pieces of cells mostly outside the field of view; a 0-region
+   that thick reads as outside in ``segtopo.topology``, so their neighbours
+   become border cells, as in manual annotations; thinner slivers stay cells so
+   that no interior cell loses a side). The tissue mask (optional) sets its
+   outside to 0.
+
+Manual-correction masks
+-----------------------
+An integer image of the same shape as the raw image (any integer dtype, e.g. an
+8-bit TIFF or PNG painted in any editor or in napari as a labels layer):
+
+====== ===============================================================
+value  meaning
+====== ===============================================================
+0      no change
+1      paint membrane: forces a boundary. A stroke drawn across a cell
+       from membrane to membrane splits it into the pieces the stroke
+       cuts it into; the stroke pixels become membrane (label 0).
+2      erase membrane: every connected stroke merges all the cells it
+       touches into one cell.
+3      seed: every connected blob becomes exactly one cell. A blob
+       replaces the cells it touches (so a blob over two cells merges
+       them); paint one blob per wanted cell to add or re-draw cells.
+====== ===============================================================
+
+Marks are applied in the order seed, erase, paint. A hand-corrected skeleton
+(Tissue Analyzer ``handCorrection.tif``: 8-bit, membrane = 255, cells =
+4-connected regions of 0) is authoritative: :func:`labels_from_skeleton` turns
+it into labels without any recomputation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+
+import cv2
+import numpy as np
+from scipy import ndimage as ndi
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from segtopo._validate import (
+    InputError,
+    check_image,
+    check_labels,
+    check_positive,
+    check_same_shape,
+)
+
+__all__ = [
+    "segment",
+    "segment_stack",
+    "estimate_cell_diameter",
+    "labels_from_skeleton",
+    "CORRECTION_VALUES",
+]
+
+CORRECTION_VALUES = {0: "no change", 1: "membrane", 2: "erase membrane", 3: "seed"}
+"""Meaning of the values of a manual-correction mask."""
+
+PAINT_MEMBRANE = 1
+ERASE_MEMBRANE = 2
+SEED = 3
+
+_DIAMETER_RANGE = (4.0, 400.0)
+_ACF_CROP = 512
+_ACF_CALIBRATION = 1.2
+_ACF_MIN_DEPTH = 0.01
+_ACF_MIN_FACTOR = 1.9
+_COARSE_CELL = 10  # cells are at least this many coarse pixels across
+_SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL
+_PIECE_FRACTION = 0.15  # smallest piece of a cell cut by a painted membrane
+_FINE_REL = 24  # fine-pass sigma and core erosion = diameter / _FINE_REL
+
+
+# --------------------------------------------------------------------------------------
+# small helpers
+# --------------------------------------------------------------------------------------
+
+
+def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur of a float32 image (OpenCV, reflecting border)."""
+    if sigma <= 0:
+        return img.copy()
+    return cv2.GaussianBlur(img, (0, 0), sigmaX=float(sigma), borderType=cv2.BORDER_REFLECT)
+
+
+def _smooth(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Wide Gaussian blur, computed on a grid ``sigma / 4`` coarser and interpolated back.
+
+    The result is smooth at the scale ``sigma``, so the coarse grid loses nothing that
+    matters, and the cost no longer grows with ``sigma**2``.
+    """
+    step = int(sigma // 4)
+    if step < 2:
+        return _blur(img, sigma)
+    h, w = img.shape
+    small = cv2.resize(
+        img, (max(1, w // step), max(1, h // step)), interpolation=cv2.INTER_AREA
+    )
+    small = _blur(small, sigma / step)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _relabel_sequential(labels: np.ndarray) -> np.ndarray:
+    """Renumber positive labels 1..n (in order of first value), 0 stays 0; int32."""
+    top = int(labels.max(initial=0))
+    if top == 0:
+        return labels.astype(np.int32, copy=False)
+    present = np.zeros(top + 1, bool)
+    present[labels.ravel()] = True
+    present[0] = False
+    lut = np.zeros(top + 1, np.int32)
+    lut[present] = np.arange(1, int(present.sum()) + 1, dtype=np.int32)
+    return lut[labels]
+
+
+def _to_pixels(value, pixel_size, *, power: int = 1):
+    if value is None or pixel_size is None:
+        return value
+    return value / pixel_size**power
+
+
+def _contact_pairs(lab: np.ndarray):
+    """4-adjacent pixel pairs with different positive labels: (label_a, label_b, idx_a, idx_b).
+
+    ``idx_*`` are flat pixel indices of the two pixels of each contact.
+    """
+    h, w = lab.shape
+    flat = lab.ravel()
+    idx = np.arange(lab.size, dtype=np.int64).reshape(h, w)
+    ia = np.concatenate([idx[:, :-1].ravel(), idx[:-1, :].ravel()])
+    ib = np.concatenate([idx[:, 1:].ravel(), idx[1:, :].ravel()])
+    la, lb = flat[ia], flat[ib]
+    keep = (la != lb) & (la > 0) & (lb > 0)
+    return la[keep], lb[keep], ia[keep], ib[keep]
+
+
+def _merge_groups(n_labels: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Lookup table label -> representative label after merging the pairs (a, b)."""
+    if len(a) == 0:
+        return np.arange(n_labels + 1, dtype=np.int32)
+    g = sparse.coo_matrix(
+        (np.ones(len(a), np.int8), (a, b)), shape=(n_labels + 1, n_labels + 1)
+    )
+    _, comp = csgraph.connected_components(g, directed=False)
+    # representative = smallest label of the component (0 stays 0: it is never paired)
+    rep = np.full(comp.max() + 1, n_labels + 1, np.int64)
+    np.minimum.at(rep, comp, np.arange(n_labels + 1))
+    return rep[comp].astype(np.int32)
+
+
+# --------------------------------------------------------------------------------------
+# cell size
+# --------------------------------------------------------------------------------------
+
+
+def estimate_cell_diameter(image, *, invert: bool = False) -> float:
+    """Estimate the typical cell diameter, in pixels, of a membrane image.
+
+    The radially averaged autocorrelation of the membrane signal (after
+    removing a smooth background) falls to a minimum about half a cell away
+    and rises to a broad peak one cell spacing away. The lag where it turns
+    positive again, times 1.2, is the estimate (calibrated on synthetic Voronoi
+    tissues of 7-40 px cells and on real embryo and wing-disc images, within
+    about 10 %; 1.9 x the lag of the minimum when that minimum is shallow). At most
+    a central 512 x 512 crop is used, so the cost does not grow with the image.
+
+    Parameters
+    ----------
+    image : (M, N) ndarray of numbers
+        Membrane image (bright membrane, unless ``invert``).
+    invert : bool
+        The image has dark membranes on bright cells.
+
+    Returns
+    -------
+    float
+        Cell diameter in pixels, clipped to [4, 400] (the centre-to-centre
+        distance of neighbouring cells, close to the equivalent-disc diameter).
+
+    Examples
+    --------
+    >>> from segtopo.synthetic import render_membrane, voronoi_tissue
+    >>> tissue = voronoi_tissue((200, 260), cell_diameter=20, seed=1)
+    >>> d = estimate_cell_diameter(render_membrane(tissue.labels, seed=1))
+    >>> bool(17 < d < 23)
+    True
+    """
+    image = check_image(image, name="image")
+    f = np.asarray(image, dtype=np.float64)
+    if invert:
+        f = -f
+    h, w = f.shape
+    cy, cx = max(0, (h - _ACF_CROP) // 2), max(0, (w - _ACF_CROP) // 2)
+    f = f[cy : cy + _ACF_CROP, cx : cx + _ACF_CROP]
+    h, w = f.shape
+    if min(h, w) < 16:
+        raise InputError(
+            f"image is too small to estimate the cell size (shape {image.shape}); "
+            "pass cell_diameter"
+        )
+    f = f - _smooth(f.astype(np.float32), min(h, w) / 8.0).astype(np.float64)
+    f = f - f.mean()
+    spec = np.fft.rfft2(f, s=(2 * h, 2 * w))
+    acf = np.fft.irfft2(np.abs(spec) ** 2, s=(2 * h, 2 * w))
+    if acf[0, 0] <= 0:
+        raise InputError("image is constant; there is no membrane signal to segment")
+    acf = np.fft.fftshift(acf)
+    yy, xx = np.indices(acf.shape)
+    r = np.rint(np.hypot(yy - h, xx - w)).astype(np.int64)
+    rmax = min(h, w) // 2
+    inside = r < rmax
+    prof = np.bincount(r[inside], acf[inside]) / np.bincount(r[inside])
+    prof = prof / prof[0]
+    d = np.diff(prof)
+    mins = np.nonzero((d[:-1] < 0) & (d[1:] >= 0))[0] + 1
+    if len(mins) == 0:
+        return float(np.clip(rmax, *_DIAMETER_RANGE))
+    i = int(mins[0])
+    up = np.nonzero(prof[i:] > 0)[0]
+    if prof[i] < -_ACF_MIN_DEPTH and len(up):
+        # the autocorrelation turns positive again between the first minimum (half a
+        # cell) and the peak (one cell spacing); that crossing is well defined even when
+        # the peak is broad. Calibrated on synthetic Voronoi tissues and on the real
+        # data: cell diameter (equivalent disc) = 1.2 x crossing lag.
+        z = i + int(up[0])
+        lag = (z - 1) + (-prof[z - 1]) / (prof[z] - prof[z - 1])
+        diameter = _ACF_CALIBRATION * lag
+    else:
+        # a shallow minimum (irregular or faint network): its lag is half a spacing
+        diameter = _ACF_MIN_FACTOR * i
+    return float(np.clip(diameter, *_DIAMETER_RANGE))
+
+
+# --------------------------------------------------------------------------------------
+# the pipeline pieces
+# --------------------------------------------------------------------------------------
+
+
+def _flatten(f: np.ndarray, diameter: float) -> np.ndarray:
+    """Background-subtracted, contrast-normalised image (float32, local RMS = 1)."""
+    bg = _smooth(f, diameter)
+    g = f - bg
+    rms = np.sqrt(np.maximum(_smooth(g * g, diameter), 0))
+    floor = max(float(np.median(rms)) * 0.05, np.finfo(np.float32).tiny)
+    g /= np.maximum(rms, floor)
+    return g
+
+
+def _coarse_factor(diameter: float) -> int:
+    """Block size of the coarse grid: cells are 10-20 coarse pixels across (at most 4)."""
+    return int(max(1, min(4, diameter // _COARSE_CELL)))
+
+
+def _block_reduce(img: np.ndarray, k: int, how: str = "mean") -> np.ndarray:
+    """Reduce ``img`` by ``k x k`` blocks (edge-padded to a multiple of ``k``)."""
+    if k == 1:
+        return img
+    h, w = img.shape
+    ph, pw = -h % k, -w % k
+    if ph or pw:
+        img = np.pad(img, ((0, ph), (0, pw)), mode="edge")
+    blocks = img.reshape(img.shape[0] // k, k, img.shape[1] // k, k)
+    if how == "mean":
+        return blocks.mean(axis=(1, 3), dtype=np.float32)
+    return blocks.max(axis=(1, 3))
+
+
+def _block_expand(img: np.ndarray, k: int, shape) -> np.ndarray:
+    if k == 1:
+        return img
+    return np.repeat(np.repeat(img, k, axis=0), k, axis=1)[: shape[0], : shape[1]]
+
+
+def _auto_seeds(fs: np.ndarray, h: float) -> np.ndarray:
+    """Seeds: the h-minima of the smoothed, contrast-normalised image, one label per blob."""
+    from skimage.morphology import h_minima
+
+    if h > 0:
+        low = h_minima(fs, h).astype(bool)
+    else:
+        from skimage.morphology import local_minima
+
+        low = local_minima(fs)
+    seeds, _ = ndi.label(low, structure=np.ones((3, 3)))
+    return seeds.astype(np.int32, copy=False)
+
+
+def _cores(lab: np.ndarray, r: int) -> np.ndarray:
+    """Each region eroded by ``r`` px (square): pixels whose neighbourhood holds one label."""
+    kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+    top = int(lab.max(initial=0))
+    if top < 2**24:  # exact in float32, which OpenCV filters fast
+        lf = lab.astype(np.float32)
+        same = cv2.dilate(lf, kernel, borderType=cv2.BORDER_REPLICATE) == cv2.erode(
+            lf, kernel, borderType=cv2.BORDER_REPLICATE
+        )
+    else:
+        same = ndi.maximum_filter(lab, 2 * r + 1) == ndi.minimum_filter(lab, 2 * r + 1)
+    return np.where(same, lab, 0).astype(np.int32, copy=False)
+
+
+def _restore_vanished(lab: np.ndarray, cores: np.ndarray) -> np.ndarray:
+    """Give back their whole region to the cells the erosion removed (small or thin)."""
+    top = int(lab.max(initial=0))
+    if top == 0:
+        return cores
+    had = np.bincount(lab.ravel(), minlength=top + 1) > 0
+    kept = np.bincount(cores.ravel(), minlength=top + 1) > 0
+    gone = had & ~kept
+    gone[0] = False
+    if not gone.any():
+        return cores
+    back = gone[lab]
+    return np.where(back, lab, cores)
+
+
+def _band_watershed(g: np.ndarray, cores: np.ndarray, mask=None) -> np.ndarray:
+    """Flood the pixels between the cores (only there: the cores keep their labels)."""
+    from skimage.segmentation import watershed
+
+    free = cores == 0
+    if mask is not None:
+        free &= mask
+    band = cv2.dilate(free.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    if mask is not None:
+        band &= mask
+    out = watershed(g, np.where(band, cores, 0), mask=band)
+    return np.where(free, out, cores).astype(np.int32, copy=False)
+
+
+def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: float):
+    """Merge neighbours separated by a weak boundary, and regions below ``min_area``."""
+    top = int(lab.max(initial=0))
+    if top == 0:
+        return lab
+    flat_f = fs.ravel()
+    flat_l = lab.ravel()
+    la, lb, ia, ib = _contact_pairs(lab)
+    if len(la) == 0:
+        return lab
+    lo = np.minimum(la, lb).astype(np.int64)
+    hi = np.maximum(la, lb).astype(np.int64)
+    code = lo * (top + 1) + hi
+    codes, inv, n_px = np.unique(code, return_inverse=True, return_counts=True)
+    pa, pb = codes // (top + 1), codes % (top + 1)
+    edge_val = np.maximum(flat_f[ia], flat_f[ib])
+    boundary = np.bincount(inv, edge_val, minlength=len(codes)) / n_px
+    # interior level of a cell: its mean over the darker half is approximated by the
+    # mean of the pixels below the cell's own mean (two bincount passes)
+    area = np.bincount(flat_l, minlength=top + 1).astype(np.float64)
+    mean = np.bincount(flat_l, flat_f, minlength=top + 1) / np.maximum(area, 1)
+    below = flat_f <= mean[flat_l]
+    interior = np.bincount(flat_l[below], flat_f[below], minlength=top + 1) / np.maximum(
+        np.bincount(flat_l[below], minlength=top + 1), 1
+    )
+    contrast = boundary - np.maximum(interior[pa], interior[pb])
+    # relative to the typical boundary of this image: most boundaries are real, so the
+    # median contrast is that of a real membrane, whatever the smoothing and the stain
+    typical = float(np.median(contrast)) if len(contrast) else 0.0
+    weak = contrast < threshold * max(typical, 0.0)
+    merge_a, merge_b = [pa[weak]], [pb[weak]]
+    if min_area and min_area > 0:
+        small = area < min_area
+        # each small region joins the neighbour across its weakest boundary
+        cand = np.concatenate([pa, pb]), np.concatenate([pb, pa]), np.concatenate(
+            [contrast, contrast]
+        )
+        s = small[cand[0]]
+        src, dst, con = cand[0][s], cand[1][s], cand[2][s]
+        if len(src):
+            order = np.lexsort((con, src))
+            src, dst = src[order], dst[order]
+            first = np.ones(len(src), bool)
+            first[1:] = src[1:] != src[:-1]
+            merge_a.append(src[first])
+            merge_b.append(dst[first])
+    lut = _merge_groups(top, np.concatenate(merge_a), np.concatenate(merge_b))
+    return lut[lab]
+
+
+def _drop_edge_fragments(lab: np.ndarray, fraction: float) -> np.ndarray:
+    """Set to 0 the thick edge cells smaller than ``fraction`` x the median area.
+
+    These are slivers of cells mostly outside the field of view: border cells whose
+    shape and neighbours are unknown.
+    """
+    top = int(lab.max(initial=0))
+    if top == 0:
+        return lab
+    area = np.bincount(lab.ravel(), minlength=top + 1)
+    edge = np.zeros(top + 1, bool)
+    edge[np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]])] = True
+    edge[0] = False
+    inner = (area > 0) & ~edge
+    inner[0] = False
+    if not inner.any():
+        return lab
+    typical = float(np.median(area[inner]))
+    drop = edge & (area < fraction * typical)
+    if not drop.any():
+        return lab
+    # only fragments thick enough to read as outside tissue (segtopo.topology treats a
+    # 0-region >= 5 px across as outside, so their neighbours become border cells); thin
+    # slivers stay cells, otherwise an interior neighbour would silently lose a side
+    gone = drop[lab]
+    thick = ndi.binary_opening(gone, structure=np.ones((5, 5), bool))
+    thick_area = np.bincount(lab[thick], minlength=top + 1)
+    drop &= thick_area >= 0.5 * area
+    lut = np.arange(top + 1, dtype=np.int32)
+    lut[drop] = 0
+    return lut[lab]
+
+
+def _add_lines(lab: np.ndarray) -> np.ndarray:
+    """Turn direct contacts into 1-pixel membrane lines (label 0), in place on a copy."""
+    out = lab.copy()
+    right = (lab[:, :-1] != lab[:, 1:]) & (lab[:, :-1] > 0) & (lab[:, 1:] > 0)
+    down = (lab[:-1, :] != lab[1:, :]) & (lab[:-1, :] > 0) & (lab[1:, :] > 0)
+    # the higher-labelled pixel of each contact becomes membrane: one side only, so the
+    # line is one pixel wide
+    hr = np.where(lab[:, :-1] > lab[:, 1:], 0, 1)
+    hd = np.where(lab[:-1, :] > lab[1:, :], 0, 1)
+    ys, xs = np.nonzero(right)
+    out[ys, xs + hr[ys, xs]] = 0
+    ys, xs = np.nonzero(down)
+    out[ys + hd[ys, xs], xs] = 0
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# corrections
+# --------------------------------------------------------------------------------------
+
+
+def _check_correction(correction, shape) -> np.ndarray:
+    corr = np.asarray(correction)
+    if corr.shape != tuple(shape):
+        raise InputError(
+            f"correction mask has shape {corr.shape} but the image has shape {tuple(shape)}; "
+            "paint the correction mask on the same pixels as the raw image"
+        )
+    if not (np.issubdtype(corr.dtype, np.integer) or corr.dtype == bool):
+        if not (np.issubdtype(corr.dtype, np.floating) and np.all(corr == np.round(corr))):
+            raise InputError(
+                f"correction mask has non-integer dtype {corr.dtype}; "
+                "use integers 0 (no change), 1 (membrane), 2 (erase membrane), 3 (seed)"
+            )
+    bad = np.setdiff1d(np.unique(corr), list(CORRECTION_VALUES))
+    if len(bad):
+        raise InputError(
+            f"correction mask has values {bad[:5].tolist()}; valid values are "
+            "0 (no change), 1 (membrane), 2 (erase membrane), 3 (seed)"
+        )
+    return corr.astype(np.uint8)
+
+
+def _apply_corrections(lab: np.ndarray, corr: np.ndarray):
+    """Relabel the first-pass cells according to the marks (see the module docs).
+
+    Returns the corrected labels (0 where the final pass must flood: released
+    cells, stroke pixels) and the boolean images of painted membrane and erased
+    membrane, which the final pass makes a barrier / a valley.
+    """
+    lab = lab.copy()
+    paint = corr == PAINT_MEMBRANE
+    erase = corr == ERASE_MEMBRANE
+    seedm = corr == SEED
+    top = int(lab.max(initial=0))
+    # 1) seeds: the cells a blob touches are released, each blob becomes one cell
+    if seedm.any():
+        blobs, nb = ndi.label(seedm, structure=np.ones((3, 3)))
+        touched = np.unique(lab[seedm])
+        lab[np.isin(lab, touched[touched > 0])] = 0
+        lab[seedm] = blobs[seedm] + top
+        top += nb
+    # 2) erase membrane: the cells each stroke touches become one cell
+    if erase.any():
+        strokes, ns = ndi.label(erase, structure=np.ones((3, 3)))
+        grown = ndi.grey_dilation(strokes, size=(3, 3))
+        under = (grown > 0) & (lab > 0)
+        lut = _merge_groups(
+            top + ns, lab[under].astype(np.int64), grown[under].astype(np.int64) + top
+        )
+        # the stroke pixels themselves belong to the merged cell
+        stroke_owner = lut[np.arange(ns + 1) + top]
+        stroke_owner[0] = 0
+        lab = lut[lab]
+        free = erase & ~seedm
+        owner = stroke_owner[strokes[free]]
+        lab[free] = np.where(owner <= top, owner, 0)
+    # 3) paint membrane: each cell a stroke crosses is cut into the pieces it leaves
+    if paint.any():
+        # the stroke, thickened by one pixel so that it closes small gaps at its ends
+        wall = ndi.binary_dilation(paint, structure=np.ones((3, 3), bool))
+        crossed = np.unique(lab[wall])
+        crossed = crossed[crossed > 0]
+        in_crossed = np.isin(lab, crossed)
+        # pieces must not connect across the boundary of two touching crossed cells
+        rim = np.zeros(lab.shape, bool)
+        dh = lab[:, 1:] != lab[:, :-1]
+        dv = lab[1:, :] != lab[:-1, :]
+        rim[:, 1:] |= dh
+        rim[:, :-1] |= dh
+        rim[1:, :] |= dv
+        rim[:-1, :] |= dv
+        inside = in_crossed & ~wall & ~rim
+        pieces, npieces = ndi.label(inside, structure=ndi.generate_binary_structure(2, 1))
+        # a piece is a new cell only if it is a real part of its cell (>= 15 % of it);
+        # crumbs where a stroke overshoots into a neighbour are flooded back instead
+        cell_area = np.bincount(lab.ravel(), minlength=top + 1)
+        piece_area = np.bincount(pieces.ravel(), minlength=npieces + 1)
+        piece_cell = np.zeros(npieces + 1, np.int64)
+        piece_cell[pieces[inside]] = lab[inside]
+        real = piece_area >= _PIECE_FRACTION * cell_area[piece_cell]
+        real[0] = False
+        lab[in_crossed] = 0
+        keep = inside & real[pieces]
+        lab[keep] = pieces[keep] + top
+        lab[paint] = 0
+    return lab, paint, erase
+
+
+# --------------------------------------------------------------------------------------
+# public functions
+# --------------------------------------------------------------------------------------
+
+
+def segment(
+    image,
+    *,
+    cell_diameter: float | None = None,
+    pixel_size: float | None = None,
+    invert: bool = False,
+    smoothing: float | None = None,
+    h: float = 0.15,
+    merge_threshold: float = 0.3,
+    seeds=None,
+    mask=None,
+    correction=None,
+    min_area: float | None = None,
+    edge_fragments: float = 0.5,
+    watershed_line: bool = False,
+) -> np.ndarray:
+    """Segment a membrane image into cells with a seeded watershed.
+
+    Parameters
+    ----------
+    image : (M, N) ndarray of uint8, uint16, int or float
+        Membrane image, bright membranes on darker cells (see ``invert``).
+        Not modified; any numeric dtype works, no rescaling is needed.
+    cell_diameter : float, optional
+        Typical cell diameter, in pixels (in microns when ``pixel_size`` is
+        given). Estimated from the image when omitted
+        (:func:`estimate_cell_diameter`). All scales below derive from it.
+    pixel_size : float, optional
+        Microns per pixel. When given, ``cell_diameter`` and ``smoothing`` are
+        in microns and ``min_area`` in square microns.
+    invert : bool
+        The image has dark membranes on bright cells.
+    smoothing : float, optional
+        Gaussian sigma of the smoothing before seeding (pixels, or microns with
+        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px).
+    h : float
+        Seed depth (h-minima) in units of the local membrane contrast: minima
+        of the smoothed image less deep than ``h`` do not start a cell.
+        Larger values merge more, smaller values split more.
+    merge_threshold : float
+        Neighbouring regions are merged when their shared boundary rises above
+        their interiors by less than this fraction of the median boundary
+        contrast of the image (so it adapts to stain and smoothing). 0 disables
+        merging.
+    seeds : (M, N) ndarray of int, optional
+        User seed labels (0 = none); each positive label grows into one cell.
+        Replaces the automatic seeds; merging of weak boundaries is then off.
+        Seeds are placed on the coarse grid (``cell_diameter // 10`` px), so
+        two seeds must be at least that far apart.
+    mask : (M, N) ndarray of bool, optional
+        Tissue mask; pixels outside it (False / 0) are background 0.
+    correction : (M, N) ndarray of int, optional
+        Manual-correction mask: 0 no change, 1 paint membrane (split), 2 erase
+        membrane (merge the cells a stroke touches), 3 seed (each blob becomes
+        exactly one cell). See the module documentation.
+    min_area : float, optional
+        Regions smaller than this (pixels, or square microns with
+        ``pixel_size``) are merged into their neighbour across the weakest
+        boundary; default 10 % of the area of a disc of ``cell_diameter``.
+        Corrections are applied afterwards and are never undone.
+    edge_fragments : float
+        Cells cut by the image edge whose area is below this fraction of the
+        median cell area (and which are at least 5 px thick) become background
+        0; their neighbours then count as border cells. 0 keeps every fragment.
+    watershed_line : bool
+        False (default): cells touch directly. True: cells are separated by
+        1-pixel membrane lines of label 0.
+
+    Returns
+    -------
+    labels : (M, N) ndarray of int32
+        0 = membrane / background, cells numbered 1..n.
+
+    Raises
+    ------
+    InputError
+        Bad image, option, seed image, mask or correction mask.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> yy, xx = np.mgrid[0:120, 0:150]
+    >>> image = ((yy % 30 < 2) | (xx % 30 < 2)).astype(np.uint8) * 200
+    >>> labels = segment(image, cell_diameter=30)
+    >>> labels.dtype, labels.shape, int(labels.max())
+    (dtype('int32'), (120, 150), 20)
+    """
+    image = check_image(image, name="image")
+    if image.dtype == bool:
+        image = image.astype(np.uint8)
+    if np.issubdtype(image.dtype, np.floating) and not np.all(np.isfinite(image)):
+        raise InputError("image has NaN or infinite pixels; replace them (e.g. np.nan_to_num)")
+    if pixel_size is not None:
+        pixel_size = check_positive(pixel_size, name="pixel_size")
+    if cell_diameter is not None:
+        cell_diameter = _to_pixels(check_positive(cell_diameter, name="cell_diameter"), pixel_size)
+    if smoothing is not None:
+        smoothing = _to_pixels(
+            check_positive(smoothing, name="smoothing", allow_zero=True), pixel_size
+        )
+    if min_area is not None:
+        min_area = _to_pixels(
+            check_positive(min_area, name="min_area", allow_zero=True), pixel_size, power=2
+        )
+    h = check_positive(h, name="h", allow_zero=True)
+    merge_threshold = check_positive(merge_threshold, name="merge_threshold", allow_zero=True)
+    edge_fragments = check_positive(edge_fragments, name="edge_fragments", allow_zero=True)
+    if seeds is not None:
+        seeds = check_labels(seeds, name="seeds")
+        check_same_shape(image, seeds, name_a="image", name_b="seeds")
+    if mask is not None:
+        mask = check_image(mask, name="mask")
+        check_same_shape(image, mask, name_a="image", name_b="mask")
+        mask = mask.astype(bool)
+    corr = None if correction is None else _check_correction(correction, image.shape)
+
+    f = image.astype(np.float32)  # a copy: the input is never touched
+    if invert:
+        f = -f
+    if float(f.max()) == float(f.min()):
+        raise InputError(
+            "image is constant; there are no membranes to segment (check the channel / frame)"
+        )
+    diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
+    diameter = float(max(diameter, 3.0))
+    sigma = smoothing if smoothing is not None else max(0.7, diameter / _SMOOTH_REL)
+    if min_area is None:
+        min_area = 0.1 * np.pi * diameter**2 / 4.0
+    return _segment(
+        f,
+        diameter=diameter,
+        sigma=sigma,
+        h=h,
+        merge_threshold=merge_threshold,
+        min_area=min_area,
+        seeds=seeds,
+        mask=mask,
+        corr=corr,
+        edge_fragments=edge_fragments,
+        lines=watershed_line,
+    )
+
+
+def _segment(
+    f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines
+):
+    """The pipeline of :func:`segment` on a validated float32 image."""
+    from skimage.segmentation import watershed
+
+    shape = f.shape
+    fn = _flatten(f, diameter)
+    # coarse pass: find the cells on a grid where they are 10-20 pixels across
+    k = _coarse_factor(diameter)
+    fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
+    mask_c = None if mask is None else _block_reduce(mask.view(np.uint8), k, "max") > 0
+    if seeds is not None:
+        markers = _block_reduce(_relabel_sequential(seeds), k, "max")
+    else:
+        markers = _auto_seeds(fs, h)
+    if mask_c is not None:
+        markers = np.where(mask_c, markers, 0)
+        fs = fs.copy()
+        fs[~mask_c] = float(fs.max())
+    lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
+    if seeds is None:
+        lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2)
+    lab = _block_expand(lab, k, shape)
+    if mask is not None:
+        lab = np.where(mask, lab, 0)
+    # fine pass: re-draw every boundary at full resolution, on a lightly smoothed image
+    g = _blur(fn, max(0.7, diameter / _FINE_REL))
+    cores = _cores(lab, max(1, round(diameter / _FINE_REL)) + k // 2)
+    lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
+    paint = None
+    if corr is not None and corr.any():
+        # corrections act on the cells the user saw; only what they free is flooded again
+        lab, paint, erase = _apply_corrections(lab, corr)
+        g[erase] = float(g.min())
+        g[paint] = float(g.max()) + 1.0
+        lab = _band_watershed(g, lab, mask)
+    if mask is not None:
+        lab[~mask] = 0
+    if edge_fragments > 0:
+        lab = _drop_edge_fragments(lab, edge_fragments)
+    if lines:
+        lab = _add_lines(lab)
+    if paint is not None:
+        lab[paint] = 0
+    return _relabel_sequential(lab)
+
+
+def segment_stack(frames: Iterable, **kwargs) -> Iterator[np.ndarray]:
+    """Segment a stack frame by frame, streaming (one frame in memory at a time).
+
+    Parameters
+    ----------
+    frames : iterable of (M, N) ndarray
+        The frames, e.g. ``segtopo.io.iter_frames(path)`` or a 3D array (its
+        first axis is iterated).
+    **kwargs
+        Options of :func:`segment`. ``correction``, ``seeds`` and ``mask`` may be
+        one 2D array (used for every frame) or an iterable/stack giving one per
+        frame.
+
+    Yields
+    ------
+    labels : (M, N) ndarray of int32
+        The labels of each frame, in order.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> yy, xx = np.mgrid[0:90, 0:120]
+    >>> image = ((yy % 30 < 2) | (xx % 30 < 2)).astype(np.uint8) * 200
+    >>> [int(lab.max()) for lab in segment_stack([image, image], cell_diameter=30)]
+    [12, 12]
+    """
+    per_frame = {}
+    for key in ("correction", "seeds", "mask"):
+        val = kwargs.get(key)
+        if val is None or (isinstance(val, np.ndarray) and val.ndim == 2):
+            continue
+        per_frame[key] = iter(val)
+        kwargs.pop(key)
+    for i, frame in enumerate(frames):
+        extra = {}
+        for key, it in per_frame.items():
+            try:
+                extra[key] = next(it)
+            except StopIteration:
+                raise InputError(
+                    f"{key} has fewer frames than the image stack (ran out at frame {i}); "
+                    f"give one {key} per frame or a single 2D {key}"
+                ) from None
+        frame = np.asarray(frame)
+        if frame.ndim != 2:
+            raise InputError(
+                f"frame {i} has shape {frame.shape}; segment_stack needs 2D (Y, X) frames "
+                "(project Z-stacks first, e.g. segtopo.io.iter_frames)"
+            )
+        yield segment(frame, **kwargs, **extra)
+
+
+def labels_from_skeleton(skeleton, *, source=None) -> np.ndarray:
+    """Labels from a hand-corrected membrane skeleton (Tissue Analyzer format).
+
+    Parameters
+    ----------
+    skeleton : (M, N) ndarray of uint8 (or any numbers, or bool)
+        Membrane = non-zero (Tissue Analyzer writes 255), cells = 0. For an RGB
+        image pass its first channel.
+    source : str or path, optional
+        File name for error messages.
+
+    Returns
+    -------
+    labels : (M, N) ndarray of int32
+        Each 4-connected region of zeros is one cell (numbered 1..n in raster
+        order); membrane pixels are 0. The skeleton is authoritative: no
+        smoothing or merging is applied.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> sk = np.zeros((5, 7), np.uint8); sk[:, 3] = 255
+    >>> labels_from_skeleton(sk)[0]
+    array([1, 1, 1, 0, 2, 2, 2], dtype=int32)
+    """
+    skeleton = check_image(skeleton, name="skeleton", source=source)
+    cells = np.asarray(skeleton) == 0
+    lab, _ = ndi.label(cells, structure=ndi.generate_binary_structure(2, 1))
+    return lab.astype(np.int32, copy=False)
