@@ -103,3 +103,12 @@ def test_segment_wrong_dimensions_and_correction_shape(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "correction" in err and err.count("\n") == 1
     assert not (tmp_path / "l.tif").exists()
+
+
+def test_segment_image_with_no_cells_is_an_error(tmp_path, capsys):
+    tifffile.imwrite(tmp_path / "flat.tif", np.full((60, 70), 100, np.uint16))
+    rc = main(["segment", str(tmp_path / "flat.tif"), "-o", str(tmp_path / "l.tif"),
+               "--cell-diameter", "12"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "flat.tif" in err and ("no cells" in err or "no membranes" in err)
+    assert not (tmp_path / "l.tif").exists()

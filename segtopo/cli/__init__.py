@@ -9,7 +9,9 @@ them together and turns user errors into one-line messages with exit code 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import sys
 
 from segtopo import __version__
@@ -17,6 +19,21 @@ from segtopo._validate import InputError
 
 # subcommand modules, in the order ``segtopo --help`` lists them
 _COMMAND_MODULES = ("images", "track", "model", "simulate", "run")
+
+
+@contextlib.contextmanager
+def about(path):
+    """Prefix user errors raised inside the block with the file they concern.
+
+    Stage functions work on arrays and do not know file names; the command line does.
+    """
+    try:
+        yield
+    except InputError as exc:
+        name = os.fspath(path)
+        if str(exc).startswith(name):
+            raise
+        raise InputError(f"{name}: {exc}") from None
 
 
 class _Parser(argparse.ArgumentParser):

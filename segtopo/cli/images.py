@@ -63,6 +63,7 @@ def _segment(args: argparse.Namespace) -> int:
 
     from segtopo import io, segment
     from segtopo._atomic import atomic_path
+    from segtopo.cli import about
 
     info = io.image_info(args.image, axes=args.axes)
     pixel_size = args.pixel_size or info.pixel_size
@@ -87,7 +88,13 @@ def _segment(args: argparse.Namespace) -> int:
     n = 0
     with atomic_path(args.output) as tmp, tifffile.TiffWriter(tmp) as tw:
         for frame in frames:
-            labels = segment.segment(frame, cell_diameter=diameter, **extra)
+            with about(args.image):
+                labels = segment.segment(frame, cell_diameter=diameter, **extra)
+            if labels.max(initial=0) == 0:
+                raise InputError(
+                    f"{args.image}: frame {n} has no cells; check that it shows bright "
+                    "membranes (or pass --invert) and give --cell-diameter"
+                )
             if labels.max(initial=0) >= 2**16:
                 raise InputError(
                     f"{args.image}: frame {n} has {labels.max()} cells, more than a 16-bit "
