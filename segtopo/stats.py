@@ -481,7 +481,7 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
                 return direction * np.inf
         return direction * np.inf
 
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):
         dev_terms = np.where(d > 0, d * np.log(d / mu), 0.0) - (d - mu)
     deviance = float(2 * np.sum(dev_terms))
     dof = len(t) - 2

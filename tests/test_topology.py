@@ -1,7 +1,7 @@
 import numpy as np
 import pandas as pd
 import pytest
-from scipy.spatial import Voronoi, cKDTree
+from scipy.spatial import cKDTree
 from skimage import graph, measure, segmentation
 from skimage.morphology import skeletonize
 

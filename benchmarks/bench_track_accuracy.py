@@ -1,0 +1,69 @@
+"""Tracking accuracy on synthetic time-lapses, scored with py-ctcmetrics (CTC TRA, DET, BC(1)).
+
+Run: python benchmarks/bench_track_accuracy.py [n_seeds]
+
+Each seed: ``synthetic.proliferating_timelapse((300, 360), n_frames=10, sigma_A=0.002,
+sigma_lambda=0.5)`` (about 100 divisions), tracked (1) from its ground-truth labels and (2)
+from its rendered noisy membrane images segmented by ``segtopo.segment.segment_stack``. The
+ground truth itself is scored too (reference: must give 1.0). Division F1 allows one frame of
+tolerance (CTC ``BC(1)``). Writes ``benchmarks/results/track_accuracy.csv``.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from segtopo import lineage, synthetic
+from segtopo._atomic import write_csv
+from segtopo.segment import segment_stack
+from segtopo.track import track
+
+
+def gt_frames(m):
+    for t, lab in enumerate(m.labels):
+        g = m.tracks[m.tracks["frame"] == t]
+        lut = np.zeros(int(lab.max()) + 1, np.int64)
+        lut[g["label"].to_numpy()] = g["track_id"].to_numpy()
+        yield lut[lab]
+
+
+def score(frames_iter, gt_dir, work):
+    frames = []
+    res = track(frames_iter, on_frame=lambda t, f: frames.append(f), frame_ids="ctc")
+    lineage.write_ctc(work, frames, res.tracks)
+    return lineage.evaluate_ctc(work, gt_dir)
+
+
+def main(n_seeds=3):
+    rows = []
+    for seed in range(n_seeds):
+        m = synthetic.proliferating_timelapse((300, 360), n_frames=10, seed=seed,
+                                              sigma_A=0.002, sigma_lambda=0.5)
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            lineage.write_ctc(tmp / "gt", list(gt_frames(m)), m.tracks, ground_truth=True)
+            lineage.write_ctc(tmp / "self", list(gt_frames(m)), m.tracks)
+            runs = {"ground truth (reference)": lineage.evaluate_ctc(tmp / "self", tmp / "gt"),
+                    "from GT labels": score(m.labels, tmp / "gt", tmp / "lab"),
+                    "from noisy images": score(segment_stack(m.images), tmp / "gt", tmp / "img")}
+        for name, s in runs.items():
+            rows.append({"seed": seed, "source": name, **s})
+    table = pd.DataFrame(rows)
+    for name, g in table.groupby("source", sort=False):
+        tp, fp, fn = (int(g[f"division_{k}"].sum()) for k in ("tp", "fp", "fn"))
+        f1 = 2 * tp / max(2 * tp + fp + fn, 1)
+        print(f"{name:25s}: TRA {g['TRA'].mean():.4f}  DET {g['DET'].mean():.4f}  divisions "
+              f"tp {tp} fp {fp} fn {fn}  precision {tp / max(tp + fp, 1):.3f}  recall "
+              f"{tp / max(tp + fn, 1):.3f}  F1 {f1:.3f}")
+    out = Path(__file__).resolve().parent / "results" / "track_accuracy.csv"
+    write_csv(out, table)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3)

@@ -1,0 +1,390 @@
+"""Tests of segtopo.track: linking, drift, gaps, divisions, T1 transitions, streaming."""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from segtopo import lineage, stats, synthetic
+from segtopo._validate import InputError
+from segtopo.track import estimate_drift, find_t1, track
+
+
+@pytest.fixture(scope="module")
+def movie():
+    return synthetic.proliferating_timelapse((220, 270), n_frames=7, seed=4, render=False,
+                                             sigma_A=0.003, sigma_lambda=0.5)
+
+
+@pytest.fixture(scope="module")
+def tracked(movie):
+    return track(movie.labels)
+
+
+def _gt_frames(m):
+    for t, lab in enumerate(m.labels):
+        g = m.tracks[m.tracks["frame"] == t]
+        lut = np.zeros(int(lab.max()) + 1, np.int64)
+        lut[g["label"].to_numpy()] = g["track_id"].to_numpy()
+        yield lut[lab]
+
+
+def _split_left_right(shape=(40, 60)):
+    """Two frames: cells 1 | 2; then cell 1 splits into a top and a bottom half."""
+    a = np.zeros(shape, np.int32)
+    a[:, : shape[1] // 2] = 1
+    a[:, shape[1] // 2 :] = 2
+    b = a.copy()
+    b[shape[0] // 2 :, : shape[1] // 2] = 3
+    return a, b
+
+
+def test_tracking_ground_truth_labels_reaches_tra_and_division_f1(movie, tracked, tmp_path):
+    lineage.write_ctc(tmp_path / "gt", list(_gt_frames(movie)), movie.tracks, ground_truth=True)
+    frames = []
+    res = track(movie.labels, on_frame=lambda t, f: frames.append(f), frame_ids="ctc")
+    lineage.write_ctc(tmp_path / "res", frames, res.tracks)
+    scores = lineage.evaluate_ctc(tmp_path / "res", tmp_path / "gt")
+    assert scores["valid"] == 1
+    assert scores["gt_divisions"] >= 15
+    assert scores["division_f1"] >= 0.98
+    assert scores["TRA"] >= 0.99
+
+
+def test_daughters_get_new_ids_whose_parent_is_the_mother():
+    a, b = _split_left_right()
+    res = track([a, b], drift=False)
+    assert len(res.divisions) == 1
+    div = res.divisions.iloc[0]
+    t1 = res.tracks[res.tracks["frame"] == 1]
+    t0 = res.tracks[res.tracks["frame"] == 0]
+    mother = int(t0[t0["label"] == 1]["track_id"].iloc[0])
+    daughters = t1[t1["label"].isin([1, 3])]
+    assert set(daughters["parent_track_id"]) == {mother}
+    assert mother not in set(daughters["track_id"])
+    assert {div["daughter_a"], div["daughter_b"]} == set(daughters["track_id"])
+    assert div["frame"] == 1 and div["mother_frame"] == 0
+    assert div["mother_n_neighbors"] == 1
+    other = t1[t1["label"] == 2]
+    assert other["parent_track_id"].iloc[0] == 0
+
+
+def test_division_table_matches_truth_positions(movie, tracked):
+    d = tracked.divisions
+    g = movie.divisions
+    assert len(d) == pytest.approx(len(g), abs=1)
+    # every true division has a detected one within 1 frame and one cell radius
+    for row in g.itertuples():
+        near = d[(d["frame"] == row.frame)]
+        dist = np.hypot(near["y"] - row.y, near["x"] - row.x)
+        assert dist.min() < 12
+
+
+def test_drift_is_compensated(movie, tracked):
+    dr = tracked.drift
+    true = np.array(movie.law["drift"])
+    assert np.median(dr["dy"]) == pytest.approx(true[0], abs=0.3)
+    assert np.median(dr["dx"]) == pytest.approx(true[1], abs=0.3)
+
+
+def test_large_drift_still_tracks(tmp_path):
+    m = synthetic.proliferating_timelapse((180, 230), n_frames=4, seed=2, render=False,
+                                          drift=(6.0, -9.0), sigma_A=0.0)
+    res = track(m.labels)
+    lineage.write_ctc(tmp_path / "gt", list(_gt_frames(m)), m.tracks, ground_truth=True)
+    frames = []
+    res = track(m.labels, on_frame=lambda t, f: frames.append(f), frame_ids="ctc")
+    lineage.write_ctc(tmp_path / "res", frames, res.tracks)
+    assert lineage.evaluate_ctc(tmp_path / "res", tmp_path / "gt")["TRA"] >= 0.98
+    no_drift = track(m.labels, drift=False)
+    # without compensation a 10 px jump breaks many links
+    assert no_drift.tracks["track_id"].nunique() > res.tracks["track_id"].nunique()
+
+
+def test_estimate_drift_recovers_a_shift_and_rejects_bad_shapes():
+    m = synthetic.voronoi_tissue((150, 190), cell_diameter=18, seed=1)
+    lab = m.labels
+    moved = np.zeros_like(lab)
+    moved[4:, :-7] = lab[:-4, 7:]
+    dy, dx = estimate_drift(lab, moved)
+    assert (round(dy), round(dx)) == (4, -7)
+    with pytest.raises(InputError, match="must have one shape"):
+        estimate_drift(lab, lab[:-1])
+
+
+def test_gap_closing_keeps_the_track_id_and_splits_ctc_labels(movie, tmp_path):
+    labels = movie.labels.copy()
+    t = 3
+    counts = np.bincount(labels[t].ravel())
+    counts[0] = 0
+    victim = int(np.argmax(counts))  # a large cell vanishes for one frame
+    labels[t][labels[t] == victim] = 0
+    frames = []
+    res = track(labels, on_frame=lambda k, f: frames.append(f), frame_ids="ctc")
+    assert res.drift["gaps_closed"].sum() >= 1
+    tr = res.tracks
+    before = tr[(tr["frame"] == t - 1)]
+    gt_before = movie.tracks[(movie.tracks["frame"] == t - 1)]
+    # the victim's track at t-1 continues at t+1
+    gt_track = movie.tracks[(movie.tracks["frame"] == t) & (movie.tracks["label"] == victim)]
+    tid_gt = int(gt_track["track_id"].iloc[0])
+    lab_before = int(gt_before[gt_before["track_id"] == tid_gt]["label"].iloc[0])
+    tid = int(before[before["label"] == lab_before]["track_id"].iloc[0])
+    rows = tr[tr["track_id"] == tid]
+    present = set(rows["frame"])
+    assert t - 1 in present and t + 1 in present and t not in present
+    after = rows[rows["frame"] > t]
+    assert (after["ctc_label"] != tid).all()
+    lineage.write_ctc(tmp_path, frames, tr)
+    table = lineage.validate_ctc(tmp_path)
+    seg = table[table["L"] == int(after["ctc_label"].iloc[0])].iloc[0]
+    assert seg["P"] == tid and seg["B"] == t + 1
+
+
+def test_cells_entering_and_leaving_the_view_start_and_end_tracks(tracked, movie):
+    tr = tracked.tracks
+    first = tr.groupby("track_id")["frame"].min()
+    last = tr.groupby("track_id")["frame"].max()
+    born_late = first[(first > 0)].index
+    orphans = tr[tr["track_id"].isin(born_late) & (tr["parent_track_id"] == 0)]
+    starts = orphans.sort_values("frame").drop_duplicates("track_id")
+    assert len(starts) > 0
+    assert starts["is_border"].mean() > 0.9  # new tracks without parent begin at the edge
+    n_frames = movie.labels.shape[0]
+    ended = last[last < n_frames - 1].index
+    mothers = set(tracked.divisions["parent_track_id"])
+    lost = tr[tr["track_id"].isin(ended) & ~tr["track_id"].isin(mothers)]
+    ends = lost.sort_values("frame").drop_duplicates("track_id", keep="last")
+    assert ends["is_border"].mean() > 0.9
+
+
+def test_result_is_unchanged_when_labels_are_permuted(movie, tracked):
+    rng = np.random.default_rng(0)
+    permuted = []
+    for lab in movie.labels:
+        perm = np.concatenate([[0], rng.permutation(np.arange(1, lab.max() + 1)) + 1000])
+        permuted.append(perm[lab].astype(np.int64))
+    res = track(permuted)
+    assert len(res.divisions) == len(tracked.divisions)
+    assert res.tracks["track_id"].nunique() == tracked.tracks["track_id"].nunique()
+    assert len(res.t1) == len(tracked.t1)
+
+
+def test_inputs_are_not_modified_and_dtypes_work(movie):
+    stack = movie.labels.astype(np.uint16)
+    copy = stack.copy()
+    res16 = track(stack[:3])
+    assert np.array_equal(stack, copy)
+    res64 = track([f.astype(np.int64) for f in movie.labels[:3]])
+    pd.testing.assert_frame_equal(res16.tracks, res64.tracks)
+
+
+def test_streaming_hands_out_final_frames_in_order(movie, tracked):
+    seen = []
+
+    def on_frame(t, relabelled):
+        seen.append(t)
+        rows = tracked.tracks[tracked.tracks["frame"] == t]
+        lab = movie.labels[t]
+        # the relabelled value at each cell's pixels is its track id
+        lut = np.zeros(int(lab.max()) + 1, np.int64)
+        lut[rows["label"].to_numpy()] = rows["track_id"].to_numpy()
+        assert np.array_equal(relabelled, lut[lab])
+        assert relabelled.dtype == np.uint32
+
+    track(movie.labels, on_frame=on_frame)
+    assert seen == list(range(movie.labels.shape[0]))
+
+
+def test_background_label_is_not_a_cell():
+    a, b = _split_left_right((40, 60))
+    a2, b2 = a.copy(), b.copy()
+    a2[:, -8:] = 9
+    b2[:, -8:] = 9
+    res = track([a2, b2], background=9, drift=False)
+    assert 9 not in set(res.tracks["label"])
+
+
+def test_tracks_have_the_documented_columns(tracked):
+    from segtopo.track import DIVISION_COLUMNS, T1_COLUMNS, TRACK_COLUMNS
+
+    assert list(tracked.tracks.columns[: len(TRACK_COLUMNS)]) == list(TRACK_COLUMNS)
+    assert list(tracked.divisions.columns) == list(DIVISION_COLUMNS)
+    assert list(tracked.t1.columns) == list(T1_COLUMNS)
+    assert (tracked.t1["track_a"] < tracked.t1["track_b"]).all()
+    assert set(tracked.t1["kind"]) <= {"gained", "lost"}
+    assert tracked.tracks["track_id"].min() >= 1
+
+
+def test_lambda_recovered_from_a_tracked_synthetic_movie():
+    m = synthetic.proliferating_timelapse((300, 360), n_frames=10, seed=3, render=False)
+    res = track(m.labels)
+    fit = stats.fit_sigma(stats.sigma_table(res.tracks, res.divisions))
+    assert fit["success"]
+    assert abs(fit["lambda"] - m.law["lambda"]) <= 2 * fit["lambda_se"]
+
+
+# ----------------------------------------------------------------------------- T1
+
+
+def _t1_tables(states, *, extra_tracks=()):
+    """tracks + pairs for cells 1..4 over len(states) frames; states[t] = set of pairs."""
+    rows = [(t, c, 0) for t in range(len(states)) for c in (1, 2, 3, 4)]
+    rows += list(extra_tracks)
+    tracks = pd.DataFrame(rows, columns=["frame", "track_id", "parent_track_id"])
+    pairs = pd.DataFrame([(t, a, b) for t, s in enumerate(states) for a, b in sorted(s)],
+                         columns=["frame", "track_a", "track_b"])
+    return tracks, pairs
+
+
+def test_t1_counts_a_persistent_exchange_once_each_way():
+    before = {(1, 2), (1, 3), (2, 4), (3, 4), (1, 4)}
+    after = {(1, 2), (1, 3), (2, 4), (3, 4), (2, 3)}
+    tracks, pairs = _t1_tables([before, before, after, after, after])
+    t1 = find_t1(tracks, pairs, persistence=2)
+    assert t1.to_dict("records") == [
+        {"frame": 2, "track_a": 1, "track_b": 4, "kind": "lost"},
+        {"frame": 2, "track_a": 2, "track_b": 3, "kind": "gained"},
+    ]
+
+
+def test_t1_flicker_of_a_short_edge_is_not_counted():
+    on = {(1, 2), (1, 4)}
+    off = {(1, 2)}
+    tracks, pairs = _t1_tables([on, on, off, on, on, on])
+    assert len(find_t1(tracks, pairs, persistence=2)) == 0
+    assert len(find_t1(tracks, pairs, persistence=1)) == 2  # lost at 2, gained at 3
+
+
+def test_t1_change_at_the_end_cannot_be_confirmed():
+    on, off = {(1, 2), (1, 4)}, {(1, 2)}
+    tracks, pairs = _t1_tables([on, on, on, off])
+    assert len(find_t1(tracks, pairs, persistence=2)) == 0
+    assert len(find_t1(tracks, pairs, persistence=1)) == 1
+
+
+def test_t1_a_division_is_never_a_neighbour_exchange():
+    # cell 4 divides after frame 1 into 5 and 6; cell 1 touched 4, then touches 5 only
+    rows = [(t, c, 0) for t in range(4) for c in (1, 2, 3)]
+    rows += [(0, 4, 0), (1, 4, 0)] + [(t, d, 4) for t in (2, 3) for d in (5, 6)]
+    tracks = pd.DataFrame(rows, columns=["frame", "track_id", "parent_track_id"])
+    states = [{(1, 4), (2, 4), (1, 2)}, {(1, 4), (2, 4), (1, 2)},
+              {(1, 5), (2, 6), (5, 6), (1, 2)}, {(1, 5), (2, 6), (5, 6), (1, 2)}]
+    pairs = pd.DataFrame([(t, a, b) for t, s in enumerate(states) for a, b in sorted(s)],
+                         columns=["frame", "track_a", "track_b"])
+    assert len(find_t1(tracks, pairs, persistence=1)) == 0
+
+
+def test_t1_loss_just_before_a_division_is_confirmed_through_the_daughters():
+    # 1 loses 4 at frame 2; 4 divides after frame 2 into 5, 6; 1 touches neither later
+    rows = [(t, c, 0) for t in range(5) for c in (1, 2, 3)]
+    rows += [(t, 4, 0) for t in range(3)] + [(t, d, 4) for t in (3, 4) for d in (5, 6)]
+    tracks = pd.DataFrame(rows, columns=["frame", "track_id", "parent_track_id"])
+    states = [{(1, 4), (2, 4)}, {(1, 4), (2, 4)}, {(2, 4)}, {(2, 5), (5, 6)}, {(2, 5), (5, 6)}]
+    pairs = pd.DataFrame([(t, a, b) for t, s in enumerate(states) for a, b in sorted(s)],
+                         columns=["frame", "track_a", "track_b"])
+    t1 = find_t1(tracks, pairs, persistence=3)
+    assert t1.to_dict("records") == [{"frame": 2, "track_a": 1, "track_b": 4, "kind": "lost"}]
+
+
+def test_t1_on_synthetic_tissue_agrees_with_truth_within_a_frame(movie, tracked):
+    mp = movie.tracks[["frame", "label", "track_id"]].merge(
+        tracked.tracks[["frame", "label", "track_id"]], on=["frame", "label"],
+        suffixes=("_g", "_r"))
+    r2g = dict(zip(zip(mp["frame"], mp["track_id_r"], strict=True), mp["track_id_g"],
+                   strict=True))
+    border = set(zip(movie.tracks.loc[movie.tracks["is_border"], "frame"],
+                     movie.tracks.loc[movie.tracks["is_border"], "track_id"], strict=True))
+
+    def interior(f, a, b):
+        return not any((g, x) in border for g in (f - 1, f) for x in (a, b))
+
+    truth = {(e.frame + d, e.track_a, e.track_b, e.kind) for e in movie.t1.itertuples()
+             for d in (-1, 0, 1) if interior(e.frame, e.track_a, e.track_b)}
+    found = []
+    for e in track(movie.labels, persistence=1).t1.itertuples():
+        a, b = sorted((r2g[(e.frame, e.track_a)], r2g[(e.frame, e.track_b)]))
+        if interior(e.frame, a, b):
+            found.append((e.frame, a, b, e.kind) in truth)
+    assert len(found) >= 10
+    # pixel contacts resolve edges shorter than ~1 px differently from the exact geometry
+    assert np.mean(found) >= 0.5
+
+
+def test_a_n_from_tracked_t1_has_counts(tracked):
+    a_n = stats.a_n_table(tracked.tracks, tracked.t1)
+    assert a_n["gains"].sum() + a_n["losses"].sum() > 0
+
+
+# ----------------------------------------------------------------------------- errors
+
+
+def test_single_frame_is_an_error():
+    a, _ = _split_left_right()
+    with pytest.raises(InputError, match="need >= 2 frames"):
+        track(a)
+    with pytest.raises(InputError, match="only 1 frame"):
+        track([a])
+    with pytest.raises(InputError, match="no frames"):
+        track([])
+
+
+def test_frames_of_different_shapes_are_an_error():
+    a, b = _split_left_right()
+    with pytest.raises(InputError, match=r"frame 1\) has shape .* all frames"):
+        track([a, b[:-2]])
+
+
+def test_bad_stack_shape_and_options_are_errors():
+    a, b = _split_left_right()
+    with pytest.raises(InputError, match="must be a \\(T, Y, X\\) label stack"):
+        track(np.zeros((2, 2, 3, 4), int))
+    with pytest.raises(InputError, match="min_iou must be"):
+        track([a, b], min_iou=0)
+    with pytest.raises(InputError, match="division_coverage must be in"):
+        track([a, b], division_coverage=1.5)
+    with pytest.raises(InputError, match="persistence must be a whole number"):
+        track([a, b], persistence=0)
+    with pytest.raises(InputError, match="unknown frame_ids"):
+        track([a, b], frame_ids="labels")
+    with pytest.raises(InputError, match="background label must be >= 0"):
+        track([a, b], background=-1)
+    with pytest.raises(InputError, match="non-integer dtype"):
+        track([a.astype(float) + 0.5, b])
+    with pytest.raises(InputError, match="pairs lacks column"):
+        find_t1(pd.DataFrame({"frame": [], "track_id": [], "parent_track_id": []}),
+                pd.DataFrame({"frame": []}))
+
+
+@pytest.mark.realdata
+def test_wing_disc_timelapse_has_few_divisions(shared_data):
+    tifffile = pytest.importorskip("tifffile")
+    from segtopo.segment import segment_stack
+
+    path = Path(shared_data) / "wing_disc_16bit_timelapse" / "derived_ProjIm_TYX.tif"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    img = tifffile.imread(path)
+    res = track(segment_stack(img))
+    assert res.tracks["frame"].nunique() == 11
+    links = res.drift["links"].to_numpy()
+    cells = res.tracks.groupby("frame").size().to_numpy()[:-1]
+    assert np.all(links >= 0.85 * cells)  # most cells are followed frame to frame
+    assert len(res.divisions) <= 12  # "a handful" of divisions over 11 frames
+
+
+@pytest.mark.realdata
+@pytest.mark.xfail(reason="segment() merges the upper daughter with its dim neighbour in frames "
+                   "8-10, so no frame shows two daughters; tracking finds it once they are "
+                   "segmented apart", strict=False)
+def test_wing_disc_visible_division_is_found(shared_data):
+    tifffile = pytest.importorskip("tifffile")
+    from segtopo.segment import segment_stack
+
+    path = Path(shared_data) / "wing_disc_16bit_timelapse" / "derived_ProjIm_TYX.tif"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    d = track(segment_stack(tifffile.imread(path))).divisions
+    near = d[d["frame"].between(7, 9) & (np.hypot(d["y"] - 56, d["x"] - 120) < 25)]
+    assert len(near) >= 1
