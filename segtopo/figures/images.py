@@ -153,7 +153,8 @@ def plot_cedh(
         t = t[t[C.FRAME] == frame]
     n = t[C.N_NEIGHBORS].to_numpy()
     f = t[C.FRACTION].to_numpy(float)
-    err = np.vstack([f - t[C.CI_LOW].to_numpy(float), t[C.CI_HIGH].to_numpy(float) - f])
+    err = np.clip(np.vstack([f - t[C.CI_LOW].to_numpy(float), t[C.CI_HIGH].to_numpy(float) - f]),
+                  0, None)
     total = int(t[C.COUNT].sum()) if C.COUNT in t.columns else None
     ax.bar(n, f, width=0.7, color=[POLYGON_COLORS.get(int(k), OTHER_COLOR) for k in n],
            edgecolor="black", linewidth=0.6, alpha=0.85,
