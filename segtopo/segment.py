@@ -29,15 +29,30 @@ The algorithm; every scale derives from the expected cell diameter ``D``
 4. *Manual corrections* (optional), applied to the coarse cells.
 5. *Fine pass* at full resolution: every cell is eroded to a core
    (``D / 24`` px, plus ``k // 2``) and only the band between cores is flooded
-   again on a lightly smoothed image (``sigma = D / 24``), which puts the
-   boundaries, and so the four-cell vertices, on the membrane ridges.
+   again on a ridge map, which puts the boundaries, and so the four-cell
+   vertices, on the membrane centrelines. The ridge map is a scale-matched
+   difference of Gaussians: the flattened image smoothed at ``D / 18`` minus its
+   surround at ``D / 7``. The surround removes the different cytoplasm levels of
+   neighbouring cells and the halo of bright vertices, which otherwise push a
+   boundary off the centreline towards the darker cell (measured on synthetic
+   tissues at ``D = 20``, edge fragments kept: qualifying interior cells with a
+   wrong class drop from 6.8 % to 5.7 %; on the embryo frames the CEDH L1
+   drops from 0.057 / 0.041 to 0.041 / 0.034).
 6. *Edge fragments*: cells cut by the image edge, smaller than
    ``edge_fragments`` x the median cell area and at least 5 px thick, become
    background 0 (pieces of cells mostly outside the field of view; a 0-region
    that thick reads as outside in ``segtopo.topology``, so their neighbours
    become border cells, as in manual annotations; thinner slivers stay cells so
-   that no interior cell loses a side). The tissue mask (optional) sets its
-   outside to 0.
+   that no interior cell loses a side). Each dropped fragment takes one side
+   from an interior neighbour (which becomes a border cell): on synthetic
+   tissues at ``D = 20`` the default 0.5 costs 4.5 % of the qualifying interior
+   cells their class, 0.2 only 0.4 %. 0.2 also follows the embryo annotation
+   more closely (14 of our 17 edge cells below 0.2 x the median area lie mostly
+   in the annotator's outside region, most between 0.2 and 0.5 are cells there;
+   F1 0.947 / 0.945 instead of 0.941 / 0.938, CEDH L1 0.047 / 0.044), but it lets
+   more edge cells flicker in time-lapses (more spurious border divisions in
+   ``segtopo.track``), so the default stays 0.5. The tissue mask
+   (optional) sets its outside to 0.
 
 Manual-correction masks
 -----------------------
@@ -60,8 +75,9 @@ value  meaning
 
 Marks are applied in the order seed, erase, paint. A hand-corrected skeleton
 (Tissue Analyzer ``handCorrection.tif``: 8-bit, membrane = 255, cells =
-4-connected regions of 0) is authoritative: :func:`labels_from_skeleton` turns
-it into labels without any recomputation.
+4-connected regions of 0) is authoritative: :func:`segtopo.io.labels_from_skeleton`
+turns it into labels without any recomputation (``segtopo.io.read_tissue_analyzer``
+reads the folder).
 """
 
 from __future__ import annotations
@@ -86,7 +102,6 @@ __all__ = [
     "segment",
     "segment_stack",
     "estimate_cell_diameter",
-    "labels_from_skeleton",
     "CORRECTION_VALUES",
 ]
 
@@ -105,7 +120,9 @@ _ACF_MIN_FACTOR = 1.9
 _COARSE_CELL = 10  # cells are at least this many coarse pixels across
 _SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL
 _PIECE_FRACTION = 0.15  # smallest piece of a cell cut by a painted membrane
-_FINE_REL = 24  # fine-pass sigma and core erosion = diameter / _FINE_REL
+_FINE_REL = 24  # fine-pass core erosion = diameter / _FINE_REL
+_RIDGE_REL = 18  # fine-pass ridge map: Gaussian of sigma diameter / _RIDGE_REL ...
+_SURROUND_REL = 7  # ... minus its surround, a Gaussian of sigma diameter / _SURROUND_REL
 
 
 # --------------------------------------------------------------------------------------
@@ -320,6 +337,20 @@ def _auto_seeds(fs: np.ndarray, h: float) -> np.ndarray:
         low = local_minima(fs)
     seeds, _ = ndi.label(low, structure=np.ones((3, 3)))
     return seeds.astype(np.int32, copy=False)
+
+
+def _ridge_map(fn: np.ndarray, diameter: float) -> np.ndarray:
+    """Membrane ridge map of the fine pass: a scale-matched difference of Gaussians.
+
+    The membrane smoothed at ``diameter / 18`` (about the width of a blurred 1-px
+    membrane at 20-px cells) minus its surround at ``diameter / 7``. Subtracting the
+    surround removes what a plain blur keeps: the different cytoplasm levels of
+    neighbouring cells (which shift a boundary towards the darker cell) and the halo
+    of the bright four-cell vertices; what is left peaks on the membrane centreline.
+    """
+    g = _blur(fn, max(0.7, diameter / _RIDGE_REL))
+    g -= _blur(fn, max(1.5, diameter / _SURROUND_REL))
+    return g
 
 
 def _cores(lab: np.ndarray, r: int) -> np.ndarray:
@@ -732,7 +763,7 @@ def _segment(
     if mask is not None:
         lab = np.where(mask, lab, 0)
     # fine pass: re-draw every boundary at full resolution, on a lightly smoothed image
-    g = _blur(fn, max(0.7, diameter / _FINE_REL))
+    g = _ridge_map(fn, diameter)
     cores = _cores(lab, max(1, round(diameter / _FINE_REL)) + k // 2)
     lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
     paint = None
@@ -803,34 +834,3 @@ def segment_stack(frames: Iterable, **kwargs) -> Iterator[np.ndarray]:
                 "(project Z-stacks first, e.g. segtopo.io.iter_frames)"
             )
         yield segment(frame, **kwargs, **extra)
-
-
-def labels_from_skeleton(skeleton, *, source=None) -> np.ndarray:
-    """Labels from a hand-corrected membrane skeleton (Tissue Analyzer format).
-
-    Parameters
-    ----------
-    skeleton : (M, N) ndarray of uint8 (or any numbers, or bool)
-        Membrane = non-zero (Tissue Analyzer writes 255), cells = 0. For an RGB
-        image pass its first channel.
-    source : str or path, optional
-        File name for error messages.
-
-    Returns
-    -------
-    labels : (M, N) ndarray of int32
-        Each 4-connected region of zeros is one cell (numbered 1..n in raster
-        order); membrane pixels are 0. The skeleton is authoritative: no
-        smoothing or merging is applied.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> sk = np.zeros((5, 7), np.uint8); sk[:, 3] = 255
-    >>> labels_from_skeleton(sk)[0]
-    array([1, 1, 1, 0, 2, 2, 2], dtype=int32)
-    """
-    skeleton = check_image(skeleton, name="skeleton", source=source)
-    cells = np.asarray(skeleton) == 0
-    lab, _ = ndi.label(cells, structure=ndi.generate_binary_structure(2, 1))
-    return lab.astype(np.int32, copy=False)
