@@ -10,8 +10,8 @@ Target >= 0.97.
 For each seed and each variant this prints and writes (``benchmarks/results/
 synthetic_classes.csv``) the share, the number of qualifying cells and the kind of miss:
 ``nomatch`` (no cell at IoU > 0.5), ``more`` / ``fewer`` (too many / too few sides).
-Variants: ``default`` (``segment(image)``), ``edge_fragments_0.2`` and
-``no_edge_fragments`` (``edge_fragments=0.2`` / ``0``: fewer / no cut-off cells at the image
+Variants: ``default`` (``segment(image)``, ``edge_fragments=0.2``), ``edge_fragments_0.5`` and
+``no_edge_fragments`` (``edge_fragments=0.5`` / ``0``: more / no cut-off cells at the image
 edge become background, so fewer interior neighbours lose the side the default takes),
 ``watershed_line`` (``watershed_line=True``) and ``naive``
 (illumination flattening, Gaussian sigma 1.5 px, h-minima, ``skimage`` watershed).
@@ -78,7 +78,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     variants = {
         "default": seg.segment,
-        "edge_fragments_0.2": lambda im: seg.segment(im, edge_fragments=0.2),
+        "edge_fragments_0.5": lambda im: seg.segment(im, edge_fragments=0.5),
         "no_edge_fragments": lambda im: seg.segment(im, edge_fragments=0),
         "watershed_line": lambda im: seg.segment(im, watershed_line=True),
         "naive": naive,

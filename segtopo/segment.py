@@ -45,13 +45,15 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    become border cells, as in manual annotations; thinner slivers stay cells so
    that no interior cell loses a side). Each dropped fragment takes one side
    from an interior neighbour (which becomes a border cell): on synthetic
-   tissues at ``D = 20`` the default 0.5 costs 4.5 % of the qualifying interior
-   cells their class, 0.2 only 0.4 %. 0.2 also follows the embryo annotation
+   tissues at ``D = 20`` 0.5 costs 4.5 % of the qualifying interior
+   cells their class, the default 0.2 only 0.4 %. 0.2 also follows the embryo annotation
    more closely (14 of our 17 edge cells below 0.2 x the median area lie mostly
    in the annotator's outside region, most between 0.2 and 0.5 are cells there;
-   F1 0.947 / 0.945 instead of 0.941 / 0.938, CEDH L1 0.047 / 0.044), but it lets
-   more edge cells flicker in time-lapses (more spurious border divisions in
-   ``segtopo.track``), so the default stays 0.5. The tissue mask
+   F1 0.947 / 0.945 instead of 0.941 / 0.938, CEDH L1 0.047 / 0.044) and raises
+   the division F1 of tracking from noisy synthetic movies from 0.837 to 0.859
+   (TRA 0.890 -> 0.951). Its cost: more edge cells flicker in time-lapses, so
+   ``segtopo.track`` reports more divisions of border mothers (which sigma_n
+   leaves out). The tissue mask
    (optional) sets its outside to 0.
 
 Manual-correction masks
@@ -606,7 +608,7 @@ def segment(
     mask=None,
     correction=None,
     min_area: float | None = None,
-    edge_fragments: float = 0.5,
+    edge_fragments: float = 0.2,
     watershed_line: bool = False,
 ) -> np.ndarray:
     """Segment a membrane image into cells with a seeded watershed.

@@ -449,10 +449,10 @@ def test_synthetic_voronoi_cells_get_their_exact_polygon_class():
     """Issue 2 asks >= 97 % at the default noise; the honest bound reached is lower.
 
     Two 300 x 360 tissues of 20-px cells rendered at the default noise, cell size
-    estimated from the image. Measured with the defaults: 0.880 for seeds 0, 1
-    (0.909, 0.852); with ``edge_fragments=0.2`` (fewer cut-off edge cells dropped,
-    so fewer interior neighbours lose a side) 0.910. Over 6 seeds of 400 x 480
-    (``benchmarks/eval_synthetic.py``): 0.895 default, 0.940 with 0.2. Nearly all
+    estimated from the image. Measured with the default ``edge_fragments=0.2``: 0.910
+    for seeds 0, 1; with 0.5 (more cut-off edge cells dropped, so more interior
+    neighbours lose a side) 0.880. Over 6 seeds of 400 x 480
+    (``benchmarks/eval_synthetic.py``): 0.940 default, 0.895 with 0.5. Nearly all
     the other misses are one spurious 1-px contact at a near-four-fold vertex: the
     short edge between two neighbours of the cell, < 1 px long in the truth, is
     resolved the other way.
@@ -465,7 +465,7 @@ def test_synthetic_voronoi_cells_get_their_exact_polygon_class():
         tissues.append((tissue, render_membrane(tissue.labels, seed=seed)))
     # the ground-truth labels themselves give every qualifying cell its class
     assert exact_class_share(tissues[0][0].labels, tissues[0][0])[0] == 1.0
-    for options, bound in (({}, 0.87), ({"edge_fragments": 0.2}, 0.90)):
+    for options, bound in (({}, 0.90), ({"edge_fragments": 0.5}, 0.87)):
         hits = total = 0
         for tissue, image in tissues:
             share, n = exact_class_share(segment(image, **options), tissue)

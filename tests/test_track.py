@@ -371,7 +371,12 @@ def test_wing_disc_timelapse_has_few_divisions(shared_data):
     links = res.drift["links"].to_numpy()
     cells = res.tracks.groupby("frame").size().to_numpy()[:-1]
     assert np.all(links >= 0.85 * cells)  # most cells are followed frame to frame
-    assert len(res.divisions) <= 12  # "a handful" of divisions over 11 frames
+    # "a handful" of false divisions over 11 frames among interior mothers; cells cut by
+    # the image edge (whose visible part changes as the tissue drifts) add more, flagged
+    # mother_is_border and left out of sigma_n
+    interior = res.divisions[~res.divisions["mother_is_border"]]
+    assert len(interior) <= 5
+    assert len(res.divisions) <= 25
 
 
 @pytest.mark.realdata
