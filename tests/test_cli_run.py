@@ -1,0 +1,163 @@
+"""``segtopo run``: scene files and single inputs from the command line."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from segtopo import pipeline
+from segtopo.cli import main
+
+sys.path.insert(0, os.fspath(Path(__file__).resolve().parent))
+import _pipeline_data as D  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+TRACKING = pipeline.stage_available("track") is None
+
+
+def test_help_describes_scene_and_single_input(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "SCENE_OR_PATH" in out and "--workers" in out and "--scheduler" in out
+
+
+def test_single_raw_timelapse_writes_the_tracking_files_in_outdir(tmp_path, capsys):
+    movie = D.raw_timelapse(tmp_path / "movie.tif", seed=4)
+    out = tmp_path / "out"
+    code = main(["run", os.fspath(movie), "-o", os.fspath(out), "--workers", "1",
+                 "--cell-diameter", str(D.DIAMETER), "--frame-interval", "300"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "runs:" in captured.out and "segment   on 1 stack(s)" in captured.out
+    assert captured.out.index("runs:") < captured.out.index("finished:")
+    for f in ("labels.tif", "cells.csv", "cedh.csv", "overlay.png", "manifest.json",
+              "report.html", "summary/cedh.csv"):
+        assert (out / f).is_file(), f
+    if TRACKING:
+        for f in ("tracks.csv", "divisions.csv", "sigma.csv", "sigma_fit.json", "t1.csv",
+                  "a_n.csv", "res_track.txt", "mask000.tif", "mask002.tif"):
+            assert (out / f).is_file(), f
+        sigma = pd.read_csv(out / "sigma.csv")
+        assert {"n_neighbors", "cells", "divisions", "fraction", "ci_low", "ci_high",
+                "rate_per_hour"} <= set(sigma.columns)
+        fit = json.loads((out / "sigma_fit.json").read_text())
+        assert {"lambda", "lambda_se", "A"} <= set(fit)
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["scene"]["stages"]["segment"]["cell_diameter"] == D.DIAMETER
+    assert man["scene"]["inputs"][0]["frame_interval"] == 300.0
+
+
+def test_folder_of_raw_frames_is_one_timelapse(tmp_path, capsys):
+    import tifffile
+
+    movie = tifffile.imread(D.raw_timelapse(tmp_path / "movie.tif", seed=6))
+    (tmp_path / "frames").mkdir()
+    for t, frame in enumerate(movie):
+        tifffile.imwrite(tmp_path / "frames" / f"t{t:03d}.tif", frame)
+    out = tmp_path / "out"
+    code = main(["run", os.fspath(tmp_path / "frames"), "-o", os.fspath(out), "--workers", "1",
+                 "--cell-diameter", str(D.DIAMETER)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "1 stack(s) (1 time-lapse, 0 single image)" in captured.out
+    with tifffile.TiffFile(out / "labels.tif") as tif:
+        assert len(tif.pages) == len(movie)
+    assert (out / "tracks.csv").is_file() == TRACKING
+
+
+def test_single_image_skips_tracking_and_says_why(tmp_path, capsys):
+    img = D.raw_image(tmp_path / "one.tif", seed=2)
+    code = main(["run", os.fspath(img), "-o", os.fspath(tmp_path / "out"), "--workers", "1"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "every stack is a single image (time-lapse stages need >= 2 frames)" in captured.out
+    assert not (tmp_path / "out" / "tracks.csv").exists()
+    assert (tmp_path / "out" / "cells.csv").is_file()
+
+
+def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, capsys):
+    scene = D.batch(tmp_path / "b", n_images=2, n_timelapses=1)
+    code = main(["run", os.fspath(scene), "-o", os.fspath(tmp_path / "out"), "--dry-run"])
+    out = capsys.readouterr().out
+    assert code == 0 and "scene 'test batch': 3 stack(s) (1 time-lapse, 2 single image)" in out
+    assert "figures   [scene] skip lists it" in out
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv_tail, match", [
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "either --workers"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--pixel-size", "0.2"], "--pixel-size only applies to a single input given directly"),
+])
+def test_contradictory_options_exit_2_with_one_line(tmp_path, capsys, argv_tail, match):
+    scene = D.batch(tmp_path / "b", n_images=1, n_timelapses=0)
+    code = main(["run", os.fspath(scene), "-o", os.fspath(tmp_path / "out"), *argv_tail])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("segtopo run: error: ") and match in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_bad_scene_exits_2_naming_file_line_and_key(tmp_path, capsys):
+    scene = tmp_path / "bad.toml"
+    scene.write_text('[[inputs]]\npath = "x.tif"\n\n[topology]\nmin_contacts = 2\n')
+    code = main(["run", os.fspath(scene), "-o", os.fspath(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert f"{scene}:5: [topology] min_contacts: unknown key 'min_contacts'" in err
+    assert "valid keys are: background, min_contact" in err
+
+
+def test_missing_path_exits_2(tmp_path, capsys):
+    code = main(["run", os.fspath(tmp_path / "nothing.tif"), "-o", os.fspath(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and "nothing.tif: no such file or folder" in err
+
+
+def test_a_failed_stack_gives_exit_code_1(tmp_path, capsys):
+    (tmp_path / "in").mkdir()
+    D.raw_image(tmp_path / "in" / "good.tif", seed=1)
+    scene = tmp_path / "s.toml"
+    scene.write_text('[scene]\nskip = ["figures"]\n[[inputs]]\npath = "in/*.tif"\n'
+                     "[segment]\nmin_area = -5.0\n")
+    code = main(["run", os.fspath(scene), "-o", os.fspath(tmp_path / "out"), "--workers", "1"])
+    captured = capsys.readouterr()
+    assert code == 1
+    man = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert man["failed"] == ["good"] and "min_area" in man["stacks"]["good"]["error"]
+    assert "FAILED good: segment:" in captured.out
+
+
+def test_sample_images_scene_runs_end_to_end(tmp_path, capsys):
+    """The README's main job, on the shipped sample images."""
+    scene = REPO / "pipelines" / "sample_images.toml"
+    if not (REPO / "sample_images" / "timelapse" / "membrane.tif").is_file():
+        pytest.skip("sample_images/ not generated")
+    out = tmp_path / "segtopo-out"
+    code = main(["run", os.fspath(scene), "-o", os.fspath(out), "--workers", "2"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err + captured.out
+    for f in ("summary/cedh.csv", "summary/models.csv", "manifest.json", "report.html",
+              "timelapse/labels.tif", "hand_corrected/cells.csv", "corrected/overlay.png"):
+        assert (out / f).is_file(), f
+    if TRACKING:
+        assert (out / "summary" / "sigma_fit.json").is_file()
+        assert (out / "timelapse" / "tracks.csv").is_file()
+    assert not (out / "hand_corrected" / "tracks.csv").exists()
+
+
+def test_every_example_scene_is_valid():
+    scenes = sorted((REPO / "pipelines").glob("*.toml"))
+    assert {p.name for p in scenes} >= {"sample_images.toml", "timelapse_divisions.toml",
+                                         "hand_corrected.toml", "prelabelled.toml",
+                                         "model_only.toml"}
+    for p in scenes:
+        scene = pipeline.load_scene(p)
+        assert scene.name
