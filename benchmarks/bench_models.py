@@ -17,13 +17,25 @@ tight integration.
 
 Prints, from this one run: the steady-state speed ratio against LSODA at max error
 <= 1e-10, and segtopo's time evolution of the stiff cases against the best scipy method
-at equal error. Writes benchmarks/results/models_work_precision.png and .csv.
+at equal error. Writes benchmarks/results/models_work_precision.png and .csv, and the
+steady-state speed table benchmarks/results/models_steady_speed.csv.
 
-Run: /work/venv/bin/python benchmarks/bench_models.py  (about 2-4 minutes on one core)
+segtopo is timed on one model instance called repeatedly (as in a fit) and, in the
+"cold" columns, building a fresh model from its name and parameters in every call.
+
+Timing: every run, segtopo's and scipy's alike, is called once untimed (warm-up) and then
+``REPEAT`` (steady states) or ``REPEAT_EVOLUTION`` times (fewer only when one call takes
+over 0.2 s, by the same rule for everyone); the ratios use the best (minimum) time of each,
+and the steady-state table also gives the medians.
+
+Run: /work/venv/bin/python benchmarks/bench_models.py  (about 4-6 minutes on one core)
+     /work/venv/bin/python benchmarks/bench_models.py --only steady   (steady states
+     against LSODA only, about a minute; writes models_steady_speed.csv only)
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 import warnings
@@ -45,22 +57,35 @@ from segtopo._atomic import save_figure, write_csv  # noqa: E402
 RESULTS = ROOT / "benchmarks" / "results"
 BUDGET_NFEV = 40_000
 RTOLS = [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12]
+REPEAT = 20  # steady states: timed calls per configuration, the same for segtopo and scipy
+REPEAT_EVOLUTION = 3  # time evolution (slower runs): the same for segtopo and scipy
 
 
 class Budget(Exception):
     pass
 
 
-def timed(fn, *, repeat=3, min_time=0.2):
-    """Best-of-``repeat`` wall time of ``fn()`` (fewer repeats when slow) and its result."""
-    best, out = np.inf, fn()  # warm-up call (imports, caches), not timed
-    for i in range(repeat):
+def timed_stats(fn, *, repeat=REPEAT, min_time=0.2):
+    """``(best, median, calls, result)``: wall times of ``repeat`` calls of ``fn()``.
+
+    One untimed warm-up call first (imports, caches); stops early after a call slower
+    than ``min_time`` s (the same rule for every method).
+    """
+    out = fn()
+    times = []
+    for _ in range(repeat):
         t0 = time.perf_counter()
         out = fn()
         dt = time.perf_counter() - t0
-        best = min(best, dt)
-        if dt > min_time and i >= 0:
+        times.append(dt)
+        if dt > min_time:
             break
+    return min(times), float(np.median(times)), len(times), out
+
+
+def timed(fn, *, repeat=REPEAT, min_time=0.2):
+    """Best wall time of ``fn()`` over ``repeat`` calls (see :func:`timed_stats`), result."""
+    best, _, _, out = timed_stats(fn, repeat=repeat, min_time=min_time)
     return best, out
 
 
@@ -130,7 +155,7 @@ def bench_evolution(rows):
                 if explicit and stiff and rtol < 1e-6:
                     continue  # hits the evaluation budget anyway
                 t_run, y = timed(lambda m=method, r=rtol, j=jac: scipy_run(
-                    model, p0, times, m, r, r * 1e-3, jac=j))
+                    model, p0, times, m, r, r * 1e-3, jac=j), repeat=REPEAT_EVOLUTION)
                 err = np.abs(y - ref).max() if y is not None else np.nan
                 valid = y is not None and y.min() >= -1e-12
                 rows.append({"kind": "evolution", "case": case, "method": label, "rtol": rtol,
@@ -139,7 +164,8 @@ def bench_evolution(rows):
                     break
         for rtol in RTOLS:
             t_run, r = timed(lambda r=rtol: M.evolve(model, p0, times, rtol=r,
-                                                     max_nfev=BUDGET_NFEV))
+                                                     max_nfev=BUDGET_NFEV),
+                             repeat=REPEAT_EVOLUTION)
             err = np.abs(r.y - ref).max() if r.success else np.nan
             rows.append({"kind": "evolution", "case": case, "method": "segtopo", "rtol": rtol,
                          "time": t_run, "error": err, "valid": bool(r.success)})
@@ -157,7 +183,8 @@ SS_CASES = {
 }
 
 
-def bench_steady(rows):
+def bench_steady(rows, *, methods=("LSODA", "BDF", "Radau")):
+    """Steady states of ``SS_CASES``: segtopo against integration with ``methods``."""
     ratios = {}
     for case, (name, params) in SS_CASES.items():
         model = M.make_model(name, **params)
@@ -171,29 +198,33 @@ def bench_steady(rows):
             if long is not None:
                 print(f"[{case}] steady state vs long integration: "
                       f"{np.abs(long[-1] - truth).max():.1e}")
-        t_seg, r = timed(lambda: M.steady_state(model), repeat=20)
+        t_seg, med_seg, n_seg, r = timed_stats(lambda: M.steady_state(model))
         err_seg = np.abs(r.p - truth).max()
+        # cold: a fresh model every call (parameter checks, assembly, no cached constants)
+        t_cold, med_cold, _, r_cold = timed_stats(lambda: M.steady_state(name, **params))
+        assert r_cold.success and np.abs(r_cold.p - r.p).max() <= 1e-15
         rows.append({"kind": "steady", "case": case, "method": "segtopo", "rtol": np.nan,
                      "time": t_seg, "error": err_seg, "valid": bool(r.success)})
-        t_ptc, r = timed(lambda: M.steady_state(model, method="ptc"), repeat=5)
+        t_ptc, r = timed(lambda: M.steady_state(model, method="ptc"))
         rows.append({"kind": "steady", "case": case, "method": "segtopo ptc", "rtol": np.nan,
                      "time": t_ptc, "error": np.abs(r.p - truth).max() if r.success else np.nan,
                      "valid": bool(r.success)})
         relax = exact.relaxation_time if np.isfinite(exact.relaxation_time) else 1.0
         p0 = np.full(6, 1 / 6)
-        best_lsoda = np.inf
-        for method in ("LSODA", "BDF", "Radau"):
+        best_lsoda = (np.inf, np.nan, 0, np.nan, np.nan, np.nan)
+        for method in methods:
             for rtol in RTOLS[::2] + ([1e-12] if method == "LSODA" else []):
                 for span in (20, 40):
                     T = span * relax
-                    t_run, y = timed(lambda m=method, r=rtol, T=T: scipy_run(
+                    t_run, med_run, n_run, y = timed_stats(lambda m=method, r=rtol, T=T: scipy_run(
                         model, p0, np.array([0.0, T]), m, r, r * 1e-3))
                     err = np.abs(y[-1] - truth).max() if y is not None else np.nan
                     rows.append({"kind": "steady", "case": case, "method": f"{method} to t={span}tau",
                                  "rtol": rtol, "time": t_run, "error": err,
                                  "valid": y is not None and y.min() >= -1e-12})
-                    if method == "LSODA" and np.isfinite(err) and err <= 1e-10:
-                        best_lsoda = min(best_lsoda, t_run)
+                    if method == "LSODA" and np.isfinite(err) and err <= 1e-10 and (
+                            t_run < best_lsoda[0]):
+                        best_lsoda = (t_run, med_run, n_run, err, rtol, span)
         for meth in ("hybr", "lm"):
             def fn(meth=meth):
                 with warnings.catch_warnings():
@@ -206,7 +237,11 @@ def bench_steady(rows):
             rows.append({"kind": "steady", "case": case, "method": f"scipy root {meth}",
                          "rtol": np.nan, "time": t_run, "error": err,
                          "valid": bool(sol.success and sol.x.min() >= -1e-12)})
-        ratios[case] = (t_seg, err_seg, best_lsoda)
+        ratios[case] = {"t_seg": t_seg, "med_seg": med_seg, "n_seg": n_seg, "err_seg": err_seg,
+                        "t_cold": t_cold, "med_cold": med_cold,
+                        "t_lsoda": best_lsoda[0], "med_lsoda": best_lsoda[1],
+                        "n_lsoda": best_lsoda[2], "err_lsoda": best_lsoda[3],
+                        "rtol_lsoda": best_lsoda[4], "span_lsoda": best_lsoda[5]}
         print(f"[{case}] steady state done", flush=True)
     return ratios
 
@@ -272,27 +307,67 @@ def plot(table):
     return fig
 
 
-def main():
+def speed_table(ratios):
+    """The steady-state speed table (one row per case), times in milliseconds."""
+    out = []
+    for case, r in ratios.items():
+        out.append({
+            "case": case, "repeats": r["n_seg"],
+            "segtopo_best_ms": r["t_seg"] * 1e3, "segtopo_median_ms": r["med_seg"] * 1e3,
+            "segtopo_error": r["err_seg"],
+            "segtopo_cold_best_ms": r["t_cold"] * 1e3,
+            "segtopo_cold_median_ms": r["med_cold"] * 1e3,
+            "lsoda_best_ms": r["t_lsoda"] * 1e3, "lsoda_median_ms": r["med_lsoda"] * 1e3,
+            "lsoda_repeats": r["n_lsoda"], "lsoda_error": r["err_lsoda"],
+            "lsoda_rtol": r["rtol_lsoda"], "lsoda_end_time_tau": r["span_lsoda"],
+            "ratio_best": r["t_lsoda"] / r["t_seg"],
+            "ratio_median": r["med_lsoda"] / r["med_seg"],
+            "ratio_cold_best": r["t_lsoda"] / r["t_cold"],
+        })
+    return pd.DataFrame(out)
+
+
+def print_steady(ratios):
+    print("steady state: segtopo vs solve_ivp(LSODA) to steady state at max error <= 1e-10 "
+          f"(best / median of {REPEAT} timed calls each)")
+    for case, r in ratios.items():
+        print(f"  {case:<34} segtopo {r['t_seg'] * 1e3:7.3f} / {r['med_seg'] * 1e3:7.3f} ms "
+              f"(error {r['err_seg']:.1e})   LSODA {r['t_lsoda'] * 1e3:8.3f} / "
+              f"{r['med_lsoda'] * 1e3:8.3f} ms   ratio {r['t_lsoda'] / r['t_seg']:6.1f} x "
+              f"(median {r['med_lsoda'] / r['med_seg']:6.1f} x; fresh model every call: "
+              f"{r['t_cold'] * 1e3:6.3f} ms, {r['t_lsoda'] / r['t_cold']:5.1f} x)")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=("steady",), default=None,
+                        help="'steady': run only the steady-state part (seconds, not minutes)")
+    args = parser.parse_args(argv)
     rows = []
     t0 = time.perf_counter()
-    ratios = bench_steady(rows)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    # --only steady: LSODA is all the speed table needs (BDF and Radau feed the figure)
+    ratios = bench_steady(rows, methods=("LSODA",) if args.only == "steady" else
+                          ("LSODA", "BDF", "Radau"))
+    write_csv(RESULTS / "models_steady_speed.csv", speed_table(ratios))
+    if args.only == "steady":
+        print(f"\nsteady-state benchmark took {time.perf_counter() - t0:.0f} s\n")
+        print_steady(ratios)
+        print(f"\nwrote {RESULTS / 'models_steady_speed.csv'}")
+        return
     bench_evolution(rows)
     table = pd.DataFrame(rows)
-    RESULTS.mkdir(parents=True, exist_ok=True)
     write_csv(RESULTS / "models_work_precision.csv", table)
     save_figure(RESULTS / "models_work_precision.png", plot(table))
     print(f"\nbenchmark took {time.perf_counter() - t0:.0f} s\n")
-    print("steady state: segtopo vs solve_ivp(LSODA) to steady state at max error <= 1e-10")
-    for case, (t_seg, err, t_lsoda) in ratios.items():
-        print(f"  {case:<34} segtopo {t_seg * 1e3:7.2f} ms (error {err:.1e})   LSODA "
-              f"{t_lsoda * 1e3:8.2f} ms   ratio {t_lsoda / t_seg:6.1f} x")
+    print_steady(ratios)
     print("\ntime evolution: segtopo vs the best scipy method (user defaults: finite-difference "
           "Jacobian) at equal max error over the trajectory")
     for case, target, seg, best, method in evolution_ratios(table):
         ratio = best / seg if np.isfinite(seg) and np.isfinite(best) else np.nan
         print(f"  {case:<34} error <= {target:.0e}: segtopo {seg * 1e3:8.2f} ms, best scipy "
               f"({method}) {best * 1e3:8.2f} ms, ratio {ratio:5.2f} x")
-    print(f"\nwrote {RESULTS / 'models_work_precision.csv'} and .png")
+    print(f"\nwrote {RESULTS / 'models_work_precision.csv'}, .png and models_steady_speed.csv")
 
 
 if __name__ == "__main__":

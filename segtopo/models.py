@@ -65,13 +65,20 @@ Solving
 :func:`steady_state` picks the method that is right for the model: the GTH (Grassmann-
 Taksar-Heyman) elimination for linear models (subtraction-free, accurate to the last
 digit even when rates differ by 1e12), the closed form ``p_{i+1}/p_i = c a+_i / a-_{i+1}``
-for T1, a bracketed one-dimensional root in ``S = sum sigma p`` (Perron vector of the
-``S``-dependent matrix) for sigma-weighted proliferation, and pseudo-transient Newton
-otherwise; every answer is polished by Newton with the analytic Jacobian and checked
-(non-negative, sums to 1, residual) before it is returned. :func:`evolve` integrates in
-time: exactly (matrix exponential) for linear models, otherwise with scipy's ``LSODA``
-and the analytic Jacobian (the fastest at equal trajectory error in
-``benchmarks/bench_models.py``) at ``atol=1e-14``, far below every physical component,
+for T1, for sigma-weighted proliferation one eigenvector of a constant matrix (``p = B q``
+with ``B = -L0^-1 G``; accepted only when exactly one candidate polishes to rounding
+level) backed by a bracketed one-dimensional root in ``S = sum sigma p`` (Perron vector
+of the ``S``-dependent matrix), and pseudo-transient Newton otherwise; every answer is
+polished by Newton with the analytic Jacobian (until the residual reaches the rounding
+level of ``f`` itself) and checked (non-negative, sums to 1, residual) before it is
+returned. Constants derived from a model (weights, linear generator and its spectrum,
+the matrices above) are computed once per instance and cached; the model's arrays are
+then read-only, so the cache cannot go stale. Reuse one model instance for repeated
+solves (fits): a steady state then takes 40-110 microseconds for 4..9 classes.
+:func:`evolve` integrates in time: exactly (matrix exponential) for linear models,
+otherwise with scipy's ``LSODA`` and the analytic Jacobian (the fastest at equal
+trajectory error in ``benchmarks/bench_models.py``) at ``atol=1e-14``, far below every
+physical component,
 which keeps the solution away from the spurious attractor with ``S < 0`` that explicit
 methods and loose tolerances fall into. A run that fails, warns, or leaves the simplex is
 redone with ``Radau`` (then with ``atol / 1000``) and otherwise reported as a failure with
@@ -96,6 +103,7 @@ True
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 
@@ -126,6 +134,7 @@ __all__ = [
 
 _CLIP = 1e-12  # negative components down to -_CLIP (times the tolerance scale) are rounding
 _EXP_MAX = 700.0
+_EPS = float(np.finfo(float).eps)
 
 
 class ModelResult(OptimizeResult):
@@ -192,6 +201,11 @@ def _as_weights(values, n, *, name, allow_zero=True) -> np.ndarray:
             f"{name} must have one value per class ({n} values), got {arr.size}: "
             f"{np.atleast_1d(arr).tolist()}"
         )
+    low, high = arr.min(), arr.max()  # NaN propagates into both
+    if np.isfinite(low) and np.isfinite(high) and 0 <= low and 0 < high and (
+            allow_zero or low > 0):  # valid: the checks below only name the problem
+        with np.errstate(divide="ignore"):
+            return np.log(arr)  # -inf for zero weights
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{name} has NaN or infinite entries: {arr.tolist()}; give finite weights")
     if np.any(arr < 0):
@@ -250,14 +264,40 @@ def _normalised(lw: np.ndarray, p: np.ndarray):
     return np.zeros_like(p), np.zeros_like(p)
 
 
+def _normalised_w(lw: np.ndarray, wt: np.ndarray, p: np.ndarray):
+    """:func:`_normalised` with the scaled weights ``wt = exp(lw - max lw)`` precomputed."""
+    s = wt @ p
+    if abs(s) > 1e-250:
+        return wt * p / s, wt / s
+    return _normalised(lw, p)
+
+
+def _scaled_weights(model, lw) -> np.ndarray:
+    """``exp(lw - max lw)`` for a term's log weights, from the model's cache."""
+    for _, _, lw_k, wt in model._prepared()[0]:
+        if lw_k is lw:
+            return wt
+    return np.exp(lw - lw[np.isfinite(lw)].max())
+
+
+def _softmax(lq: np.ndarray) -> np.ndarray:
+    """``exp(lq - logsumexp(lq))`` for finite ``lq`` (a distribution from log weights)."""
+    e = np.exp(lq - lq.max())
+    return e / e.sum()
+
+
+def _drop_nearest(values: np.ndarray, target: float) -> np.ndarray:
+    """``values`` without the entry nearest ``target`` (``np.delete`` without overhead)."""
+    keep = np.ones(values.size, dtype=bool)
+    keep[int(np.argmin(np.abs(values - target)))] = False
+    return values[keep]
+
+
 def _shift_matrix(n: int, step: int) -> np.ndarray:
     """Matrix moving class ``i`` to ``i + step`` minus the identity; edge columns zero."""
-    g = -np.eye(n)
-    for j in range(n):
-        if 0 <= j + step < n:
-            g[j + step, j] += 1.0
-        else:
-            g[j, j] = 0.0
+    g = np.eye(n, k=-step) - np.eye(n)  # +1 at (j + step, j), -1 on the diagonal
+    edge = np.arange(max(n - step, 0), n) if step > 0 else np.arange(0, min(-step, n))
+    g[edge, edge] = 0.0  # columns whose target is outside the range
     return g
 
 
@@ -328,32 +368,85 @@ class Model:
         """Number of polygon classes ``K``."""
         return int(self.classes.size)
 
+    def _prepared(self):
+        """Constants derived from ``L0`` and ``terms``, computed once per model.
+
+        Returns ``(terms, linear, extra)``: ``terms`` is a list of ``(s_k, G_k, log w_k,
+        w_k / max w_k)``, ``linear`` the matrix of :meth:`linear_matrix` (or None) and
+        ``extra`` a dict for further constants the solvers derive (by name). On first
+        use the arrays of ``L0`` and ``terms`` are made read-only, so the cache cannot go
+        stale by an in-place change (that raises); replacing ``L0`` or ``terms`` (or
+        appending a term) rebuilds it.
+        """
+        cache = self.__dict__.get("_prep_cache")
+        if (cache is not None and cache[0] is self.L0 and cache[1] is self.terms
+                and cache[2] == len(self.terms)):
+            return cache[3]
+        prepared = []
+        for s, g, lw in self.terms:
+            for arr in (g, lw):
+                if isinstance(arr, np.ndarray):
+                    arr.setflags(write=False)
+            lw_arr = np.asarray(lw, dtype=float)
+            wt = np.exp(lw_arr - lw_arr[np.isfinite(lw_arr)].max())  # exp(-inf) = 0 quietly
+            wt.setflags(write=False)
+            prepared.append((s, g, lw_arr, wt))
+        if isinstance(self.L0, np.ndarray):
+            self.L0.setflags(write=False)
+        linear = np.array(self.L0, dtype=float)
+        for s, g, lw, _ in prepared:
+            if not np.all(lw == lw[0]):
+                linear = None
+                break
+            linear += s * g
+        if linear is not None:
+            linear.setflags(write=False)
+        out = (prepared, linear, {})  # the dict: further per-model constants, by name
+        self._prep_cache = (self.L0, self.terms, len(self.terms), out)
+        return out
+
     def rhs(self, t, p) -> np.ndarray:
         """Return ``dp/dt`` at ``p``, a (K,) ndarray of float (``t`` is unused)."""
         p = np.asarray(p, dtype=float)
         f = self.L0 @ p
-        for s, g, lw in self.terms:
-            q, _ = _normalised(lw, p)
+        for s, g, lw, wt in self._prepared()[0]:
+            total = wt @ p
+            q = wt * p / total if abs(total) > 1e-250 else _normalised(lw, p)[0]
             f = f + s * (g @ q)
         return f
 
     def jacobian(self, t, p) -> np.ndarray:
         """Return the analytic Jacobian ``df_i/dp_j`` at ``p``, a (K, K) ndarray."""
         p = np.asarray(p, dtype=float)
-        jac = self.L0.copy()
-        for s, g, lw in self.terms:
+        terms, _, extra = self._prepared()
+        if not terms:
+            return np.array(self.L0, dtype=float)
+        if len(terms) == 1:  # one term: no stacking
+            s, g, lw, wt = terms[0]
+            total = wt @ p
+            if abs(total) > 1e-250:
+                ws = wt / total
+                return self.L0 + (s * (g - (g @ (ws * p))[:, None])) * ws
+        stacked = extra.get("stacked_terms")
+        if stacked is None:  # (T, K, K) s_k G_k and (T, K) scaled weights
+            stacked = extra["stacked_terms"] = (
+                np.stack([s * g for s, g, _, _ in terms]), np.stack([wt for *_, wt in terms]))
+        sg, wts = stacked
+        totals = wts @ p
+        if np.abs(totals).min() > 1e-250:  # all terms at once: J = L0 + sum_k J_k with
+            ws = wts / totals[:, None]     # J_k = s_k (G_k diag(ws_k) - (G_k q_k) ws_k^T)
+            gq = (sg @ (ws * p)[:, :, None])[:, :, 0]
+            return self.L0 + (sg * ws[:, None, :]).sum(axis=0) - gq.T @ ws
+        jac = np.array(self.L0, dtype=float)
+        for s, g, lw, _ in terms:
             q, ws = _normalised(lw, p)
-            jac += s * (g * ws[None, :] - np.outer(g @ q, ws))
+            jac += (s * (g - (g @ q)[:, None])) * ws  # s (G diag(ws) - (G q) ws^T)
         return jac
 
     def linear_matrix(self):
         """Return ``A`` with ``f(p) = A p`` on the simplex if the model is linear, else None."""
-        a = self.L0.copy()
-        for s, g, lw in self.terms:
-            if not np.all(lw == lw[0]):
-                return None
-            a += s * g
-        return a
+        a = self._prepared()[1]
+        return None if a is None else a.copy()
 
     def boundary_flux(self, p) -> float:
         """Probability per unit time of transitions handled by the boundary convention."""
@@ -380,11 +473,11 @@ def _division_terms(model: Model, lw_sigma: np.ndarray, rate: float, boundary: s
     lo, hi = cl[0], cl[-1]
     daughters = np.zeros((n, n))
     clipped = np.zeros(n)
-    for j, m in enumerate(cl):
-        for d in ((m + 4) // 2, (m + 5) // 2):
-            dc = min(max(d, lo), hi)
-            clipped[j] += dc != d
-            daughters[dc - lo, j] += 1.0
+    cols = np.arange(n)
+    for d in ((cl + 4) // 2, (cl + 5) // 2):  # the two daughters of every mother class
+        dc = np.minimum(np.maximum(d, lo), hi)
+        clipped += dc != d
+        daughters[dc - lo, cols] += 1.0  # one entry per column: no repeated index
     model._clipped_daughters = clipped
     model.sum_rate = -rate
     model.terms.append((rate, daughters - np.eye(n), lw_sigma))
@@ -464,13 +557,18 @@ def _t1_boundary_flux(model, p):
     lp, lm, rate, boundary = model._t1
     if boundary == "reflect":
         return 0.0
+    wp, wm = _scaled_weights(model, lp), _scaled_weights(model, lm)
+    sp, sm = float(wp @ p), float(wm @ p)
+    if abs(sp) > 1e-250 and abs(sm) > 1e-250:  # only the two boundary classes are needed
+        return float(2.0 * rate * (wp[-1] * p[-1] / sp + wm[0] * p[0] / sm))
     qp, _ = _normalised(lp, p)
     qm, _ = _normalised(lm, p)
     return float(2.0 * rate * (qp[-1] + qm[0]))
 
 
 def _division_boundary_flux(model, p, rate, boundary):
-    q, _ = _normalised(model.terms[0][2], p)
+    lw = model.terms[0][2]
+    q, _ = _normalised_w(lw, _scaled_weights(model, lw), p)
     flux = float(rate * (q @ model._clipped_daughters))
     if boundary == "cap":
         flux += float(2.0 * rate * p[-1])
@@ -679,6 +777,22 @@ def _residual(model, p) -> float:
     return float(np.max(np.abs(model.rhs(0.0, p))) / model.rate_scale)
 
 
+def _linear_spectrum(model, lin):
+    """(relaxation time, stiffness) of a linear generator: its spectrum minus the zero."""
+    wr, wi, _, _, info = lapack.dgeev(lin, compute_vl=0, compute_vr=0)
+    if info != 0:
+        return np.nan, np.nan
+    keep = np.ones(wr.size, dtype=bool)
+    keep[int(np.argmin(np.hypot(wr, wi)))] = False
+    rates = -wr[keep]
+    if rates.size == 0:
+        return np.inf, np.inf
+    slow, fast = float(rates.min()), float(rates.max())
+    if slow <= 1e-14 * max(fast, model.rate_scale):
+        return np.inf, np.inf
+    return 1.0 / slow, fast / slow
+
+
 def _tangent_spectrum(model, p):
     """Decay rates of the Jacobian on sum-zero perturbations: (relaxation time, stiffness).
 
@@ -688,30 +802,29 @@ def _tangent_spectrum(model, p):
     spectrum of the inverse, which stays accurate when the Jacobian has entries of 1e40
     (``|lambda| = 50``), and the fastest from the direct spectrum.
     """
-    lin = model.linear_matrix()
-    if lin is not None:  # the generator itself: its spectrum is the tangent one plus a 0
-        ev = np.linalg.eigvals(lin)
-        rates = np.delete(-np.real(ev), int(np.argmin(np.abs(ev))))
-        if rates.size == 0 or rates.min() <= 1e-14 * max(rates.max(), model.rate_scale):
-            return np.inf, np.inf
-        return 1.0 / rates.min(), rates.max() / rates.min()
+    _, lin, extra = model._prepared()
+    if lin is not None:  # the generator itself, a per-model constant: computed once
+        if "linear_spectrum" not in extra:
+            extra["linear_spectrum"] = _linear_spectrum(model, lin)
+        return extra["linear_spectrum"]
     jac = model.jacobian(0.0, p)
-    if not np.all(np.isfinite(jac)):
+    big = float(np.abs(jac).max())
+    if not math.isfinite(big):  # NaN or inf entries
         return np.nan, np.nan
-    big = np.abs(jac).max()
     if big < 1e6 * model.rate_scale and not getattr(model, "conserves_mean", False):
         # well scaled: the balanced spectrum of J itself, minus the mode 1^T J = c 1^T
-        with np.errstate(all="ignore"):
-            try:
-                rates = -_eigvals(jac)
-            except np.linalg.LinAlgError:
-                rates = np.array([np.nan])
-        if np.all(np.isfinite(rates)):
-            rates = np.delete(rates, int(np.argmin(np.abs(rates + float(model.sum_rate)))))
-            if rates.min() > 1e-14 * max(rates.max(), model.rate_scale):
-                return 1.0 / rates.min(), rates.max() / rates.min()
+        wr, _, _, _, info = lapack.dgeev(jac, compute_vl=0, compute_vr=0)
+        if info == 0 and math.isfinite(float(wr.sum())):  # |wr| <= K big: no overflow
+            rates = -wr
+            # drop the mode 1^T J = c 1^T (rate -c): overwrite it by another entry, which
+            # leaves min and max over the rest unchanged
+            i = int(np.abs(rates + float(model.sum_rate)).argmin())
+            rates[i] = rates[i - 1]
+            slow, fast = float(rates.min()), float(rates.max())
+            if slow > 1e-14 * max(fast, model.rate_scale):
+                return 1.0 / slow, fast / slow
     # too badly scaled to tell a zero mode from rounding: say "not available", not "inf"
-    undecided = (np.nan, np.nan) if np.abs(jac).max() > 1e10 * model.rate_scale else (
+    undecided = (np.nan, np.nan) if big > 1e10 * model.rate_scale else (
         np.inf, np.inf)
     k = model.n_classes
     one = np.ones(k)
@@ -736,7 +849,7 @@ def _tangent_spectrum(model, p):
     if not np.all(np.isfinite(rates)):
         return undecided
     for _ in range(drop):  # the deflated modes sit at rate 1
-        rates = np.delete(rates, int(np.argmin(np.abs(rates - 1.0))))
+        rates = _drop_nearest(rates, 1.0)
     pos = rates[rates > 0]
     if pos.size == 0:
         return undecided
@@ -747,59 +860,94 @@ def _tangent_spectrum(model, p):
     return 1.0 / slow, max(fast, slow) / slow
 
 
-def _invariants(model, p, p0=None) -> dict:
-    f = model.rhs(0.0, p)
-    mean = float(model.classes @ p / p.sum()) if p.sum() != 0 else np.nan
-    out = {
-        "sum_p": float(p.sum()),
+def _invariants(model, p, p0=None, *, f=None, res=None) -> dict:
+    """Invariants at ``p`` (``f``, ``res``: right-hand side and residual there, if known)."""
+    if f is None:
+        f = model.rhs(0.0, p)
+        res = None
+    if res is None:
+        res = float(np.max(np.abs(f)) / model.rate_scale)
+    extra = model._prepared()[2]
+    cl = extra.get("classes_float")
+    if cl is None:
+        cl = extra["classes_float"] = model.classes.astype(float)
+    total = float(p.sum())
+    mean = float(cl @ p) / total if total != 0 else np.nan
+    return {
+        "sum_p": total,
         "min_p": float(p.min()),
         "mean_n": mean,
-        "mean_rate": float(model.classes @ f),
-        "mean_drift": float(mean - model.classes @ p0) if p0 is not None else np.nan,
+        "mean_rate": float(cl @ f),
+        "mean_drift": float(mean - cl @ p0) if p0 is not None else np.nan,
         "boundary_flux": float(model.boundary_flux(p)),
-        "residual": float(np.max(np.abs(f)) / model.rate_scale),
+        "residual": res,
     }
-    return out
 
 
 def _clean(p, tol):
     """Clip components in [-tol, 0) to 0 and renormalise; None if not physical."""
-    if p is None or not np.all(np.isfinite(p)) or p.min() < -tol or p.sum() <= 0:
+    if p is None:
         return None
-    q = np.where(p < 0, 0.0, p)
+    low, total = p.min(), p.sum()  # NaN fails both tests, +-inf the second
+    if not (low >= -tol and 0.0 < total < np.inf):
+        return None
+    if low >= 0:
+        return p / total
+    q = np.maximum(p, 0.0)
     return q / q.sum()
 
 
-def _newton_polish(model, p, res=None, *, iters=4):
+def _solve_small(a, b):
+    """``a x = b`` by LAPACK ``dgesv`` (no Python overhead); None if ``a`` is singular."""
+    _, _, x, info = lapack.dgesv(a, b)
+    return x if info == 0 else None
+
+
+def _newton_polish(model, p, res=None, *, iters=4, f=None, return_rhs=False):
     """A few Newton steps on ``f(p) = 0, sum p = 1``; keeps only improving physical steps.
 
-    Returns ``(p, residual)``.
+    ``res`` and ``f``: the residual and right-hand side at ``p`` if already known.
+    Returns ``(p, residual)``, or ``(p, residual, f(p))`` with ``return_rhs=True``.
     """
     best = p
-    best_res = _residual(model, p) if res is None else res
+    best_f = f
+    if res is None or (return_rhs and f is None):
+        best_f = model.rhs(0.0, p)
+        best_res = float(np.max(np.abs(best_f)) / model.rate_scale)
+    else:
+        best_res = res
     n = model.n_classes
     for _ in range(iters):
         if best_res < 1e-15:
             break
-        # the rows of J are dependent (1^T J = c 1^T): replace the last by sum p = 1
         a = model.jacobian(0.0, best)
+        # at the rounding level of f itself (~eps sum_j |J_ij| p_j) a Newton step only
+        # amplifies the noise by the condition number (1e12 for stiff T1 rates): stop
+        if best_res <= 8 * _EPS * float(np.max(np.abs(a) @ np.abs(best))) / model.rate_scale:
+            break
+        # the rows of J are dependent (1^T J = c 1^T): replace the last by sum p = 1
         a[-1] = 1.0
-        b = -model.rhs(0.0, best)
+        b = -(model.rhs(0.0, best) if best_f is None else best_f)
         b[-1] = 1.0 - best.sum()
         with np.errstate(all="ignore"):
-            try:
-                step = np.linalg.solve(a, b)
-            except np.linalg.LinAlgError:
+            step = _solve_small(a, b) if np.all(np.isfinite(a)) else None
+            if step is None:
                 a = np.vstack([model.jacobian(0.0, best), np.ones((1, n))])
                 b = np.concatenate([-model.rhs(0.0, best), [1.0 - best.sum()]])
-                step = np.linalg.lstsq(a, b, rcond=None)[0]
+                try:
+                    step = np.linalg.lstsq(a, b, rcond=None)[0]
+                except (np.linalg.LinAlgError, ValueError):
+                    break
         cand = _clean(best + step, 1e-13)
         if cand is None:
             break
-        res = _residual(model, cand)
+        f = model.rhs(0.0, cand)
+        res = float(np.max(np.abs(f)) / model.rate_scale)
         if not res < best_res:
             break
-        best, best_res = cand, res
+        best, best_res, best_f = cand, res, f
+    if return_rhs:
+        return best, best_res, best_f
     return best, best_res
 
 
@@ -836,32 +984,40 @@ def _gth(q: np.ndarray):
 
 def _ss_linear(model):
     """Null vector of a generator: a direct solve when it is clean, else GTH."""
-    a = model.linear_matrix()
-    off = a[~np.eye(a.shape[0], dtype=bool)]
-    pos = off[off > 0]
-    if pos.size and pos.max() < 1e6 * pos.min():  # benign rates: one LU solve suffices
-        m = a.copy()
-        m[-1] = 1.0
-        rhs = np.zeros(a.shape[0])
-        rhs[-1] = 1.0
-        with np.errstate(all="ignore"):
-            try:
-                p = np.linalg.solve(m, rhs)
-            except np.linalg.LinAlgError:
-                p = None
+    _, a, extra = model._prepared()
+    direct = extra.get("linear_direct")
+    if direct is None:  # per-model constants: the bordered matrix and the checks' scales
+        off = a[~np.eye(a.shape[0], dtype=bool)]
+        pos = off[off > 0]
+        direct = False
+        if pos.size and pos.max() < 1e6 * pos.min():  # benign rates: one LU solve suffices
+            m = a.copy()
+            m[-1] = 1.0
+            rhs = np.zeros(a.shape[0])
+            rhs[-1] = 1.0
+            direct = (m, rhs, 1e-15 * max(1.0, np.abs(a).max()))
+        extra["linear_direct"] = direct
+    if direct is not False:
+        m, rhs, bound = direct
+        p = _solve_small(m, rhs) if np.all(np.isfinite(m)) else None
         if p is not None and np.all(np.isfinite(p)) and p.min() >= 0 and (
-                np.abs(a @ p).max() <= 1e-15 * max(1.0, np.abs(a).max())):
+                np.abs(a @ p).max() <= bound):
             return p, "gth"
     return _gth(a.T), "gth"
 
 
 def _ss_t1(model, mean):
     lp, lm, _, boundary = model._t1
-    if not (np.all(np.isfinite(lp[:-1])) and np.all(np.isfinite(lm[1:]))):
+    extra = model._prepared()[2]
+    if "t1_logw" not in extra:  # per-model constants
+        if not (np.all(np.isfinite(lp[:-1])) and np.all(np.isfinite(lm[1:]))):
+            extra["t1_logw"] = None
+        else:  # p_{i+1} / p_i = c a+_i / a-_{i+1}: log p_i = logw_i + i log c
+            extra["t1_logw"] = (np.concatenate([[0.0], np.cumsum(lp[:-1] - lm[1:])]),
+                                np.arange(model.n_classes, dtype=float))
+    if extra["t1_logw"] is None:
         return None, "closed_form"
-    # p_{i+1} / p_i = c a+_i / a-_{i+1}: log p_i = logw_i + i log c
-    logw = np.concatenate([[0.0], np.cumsum(lp[:-1] - lm[1:])])
-    k = np.arange(model.n_classes, dtype=float)
+    logw, k = extra["t1_logw"]
     if boundary == "paper":
         if not (np.isfinite(lm[0]) and np.isfinite(lp[-1])):
             return None, "closed_form"
@@ -871,7 +1027,7 @@ def _ss_t1(model, mean):
 
         def mean_of(lc):
             lq = logw + k * lc
-            return float(np.exp(lq - logsumexp(lq)) @ k) - target
+            return float(_softmax(lq) @ k) - target
 
         lo, hi = -1.0, 1.0
         while mean_of(lo) > 0 and lo > -1e4:
@@ -882,7 +1038,7 @@ def _ss_t1(model, mean):
             return None, "closed_form"
         logc = brentq(mean_of, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps)
     lq = logw + k * logc
-    return np.exp(lq - logsumexp(lq)), "closed_form"
+    return _softmax(lq), "closed_form"
 
 
 def _eigvals(a):
@@ -894,6 +1050,11 @@ def _eigvals(a):
 
 
 def _perron(a):
+    wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0, compute_vr=1)
+    i = int(np.argmax(wr)) if info == 0 else 0
+    if info == 0 and wi[i] == 0:  # a real rightmost eigenvalue: LAPACK's vector is real
+        v = vr[:, i]
+        return float(wr[i]), v / v.sum() if v.sum() != 0 else v
     with np.errstate(all="ignore"):
         ev, vec = np.linalg.eig(a)
     i = int(np.argmax(np.real(ev)))
@@ -903,7 +1064,10 @@ def _perron(a):
 
 
 def _ss_perron(model):
-    """Sigma-weighted proliferation: bracketed root in log S of a Perron eigenvalue.
+    """Sigma-weighted proliferation: one eigenproblem, else a bracketed root in log S.
+
+    First :func:`_perron_direct` (one constant eigenproblem); when it is unsure, the
+    safeguarded Newton and the bracketed root described here.
 
     For a trial ``S`` the steady state solves ``A(S) p = 0`` with the Metzler matrix
     ``A(S) = L0 + s G diag(sigma / S)``. Its columns span e^{+-100} at large ``|lambda|``,
@@ -913,6 +1077,9 @@ def _ss_perron(model):
     the root of ``mu(S)`` (bracketed: ``mu >= 0`` at ``S = min sigma``, ``<= 0`` at ``max
     sigma``) is the physical ``S``; ``p = c x`` with ``x`` the Perron vector of ``B``.
     """
+    direct = _perron_direct(model)
+    if direct is not None:  # already polished: hand over the residual and f too
+        return direct[0], direct[1:]
     s, g, lw = model.terms[0]
     lws = lw - lw[np.isfinite(lw)].max()
 
@@ -952,6 +1119,58 @@ def _ss_perron(model):
     return out, "perron"
 
 
+def _perron_direct(model):
+    """One eigenproblem for the sigma-weighted steady state (fast path; None if unsure).
+
+    With ``boundary="cap"`` the linear part ``L0`` is triangular with a non-zero
+    diagonal, so ``f(p) = L0 p + s G q = 0`` gives ``p = B q`` with the constant ``B =
+    -s L0^-1 G`` and the mother distribution ``q = w p / (w . p)``: the steady state is an
+    eigenvector of the constant matrix ``B diag(w / max w)`` with eigenvalue ``S / max w``.
+    Every real positive eigenpair whose vector is a distribution is polished by Newton;
+    the answer is accepted only when exactly one reaches a residual at rounding level
+    (else the caller falls back to the safeguarded root in ``S``). For large ``|lambda|``
+    the matrix spans too many decades for this and the fallback takes over.
+    """
+    terms, _, extra = model._prepared()
+    a = extra.get("perron_direct")
+    if a is None:
+        s, g, lw, wt = terms[0]
+        # (np.linalg.solve, not LAPACK dtrtrs: OpenBLAS threads its triangular solve,
+        # which costs milliseconds on a busy machine)
+        with np.errstate(all="ignore"):
+            try:
+                a = -s * np.linalg.solve(model.L0, g) * wt[None, :]
+            except np.linalg.LinAlgError:
+                a = np.full(g.shape, np.nan)
+        if not np.all(np.isfinite(a)):
+            a = False
+        extra["perron_direct"] = a
+    if a is False:
+        return None
+    wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0, compute_vr=1)
+    if info != 0:
+        return None
+    wt = terms[0][3]
+    # all eigenvectors at once, scaled to sum 1; a steady state needs a real positive
+    # eigenvalue equal to w.p / max w and a (nearly) non-negative vector: the others
+    # (complex, rounding-level eigenvalues, mixed signs) are dropped before the polish
+    with np.errstate(all="ignore"):
+        cands = vr / vr.sum(axis=0)
+        keep = ((wi == 0) & (wr > 0) & (np.abs(wr - wt @ cands) <= 1e-6 * wr)
+                & (cands.min(axis=0) >= -1e-10))
+    found = []
+    for i in np.flatnonzero(keep):
+        cand = _clean(np.ascontiguousarray(cands[:, i]), 1e-10)
+        if cand is None:
+            continue
+        cand, res, f = _newton_polish(model, cand, iters=2, return_rhs=True)
+        if res < 1e-14:
+            found.append((cand, res, f))
+    if len(found) != 1:
+        return None
+    return found[0]
+
+
 def _perron_newton(model, s, g, lws, scaled, *, max_iter=12):
     """Safeguarded Newton on ``mu(log S)`` with the eigenvector derivative (fast path).
 
@@ -987,17 +1206,17 @@ def _perron_newton(model, s, g, lws, scaled, *, max_iter=12):
             if not np.isfinite(dmu) or dmu >= 0:
                 return None
             step = -mu / dmu
+            if abs(step) < 1e-8:
+                # converged (quadratically: x + step is within ~1e-16 of the root); the
+                # Perron vector at x is within ~1e-8, and one Newton step on the full
+                # system below takes it to rounding (else the caller bisects)
+                break
             x_new = x + step
             if not (lo < x_new < hi):
                 x_new = 0.5 * (lo + hi) if np.isfinite(lo) else x - 4.0
-            if abs(x_new - x) < 1e-11:
-                x = x_new
-                break
             x = x_new
         else:
             return None
-        b, c = scaled(x)
-        _, v = _perron(b)
     out = _clean(c * v / (c * v).sum(), 1e-10)
     if out is None:
         return None
@@ -1079,7 +1298,7 @@ def steady_state(model, *, method="auto", p0=None, tol=1e-10, unreachable_time=1
         if not model.classes[0] < mean < model.classes[-1]:
             mean = float(model.classes.mean())
 
-    linear = model.linear_matrix() is not None
+    linear = model._prepared()[1] is not None
     single_division = (isinstance(model, Proliferation) and model.boundary == "cap")
     plan = []
     if method == "auto":
@@ -1090,38 +1309,47 @@ def steady_state(model, *, method="auto", p0=None, tol=1e-10, unreachable_time=1
         elif single_division:
             plan.append("perron")
         plan.append("ptc")
-    else:
+    else:  # (the automatic plan only holds methods that apply)
         plan.append(method)
-    tried = []
-    p, used, best_res = None, None, np.inf
-    for m in plan:
-        if m == "gth" and not linear:
+        if method == "gth" and not linear:
             raise InputError("method 'gth' needs a linear model (uniform weights)")
-        if m == "closed_form" and not isinstance(model, T1):
+        if method == "closed_form" and not isinstance(model, T1):
             raise InputError("method 'closed_form' applies to the 't1' model only")
-        if m == "perron" and not single_division:
+        if method == "perron" and not single_division:
             raise InputError("method 'perron' applies to the 'proliferation' model with "
                              "boundary 'cap' only")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            if m == "gth":
-                cand, _ = _ss_linear(model)
-            elif m == "closed_form":
-                model_mean = mean if model.boundary == "reflect" else None
-                cand, _ = _ss_t1(model, model_mean)
-            elif m == "perron":
-                cand, _ = _ss_perron(model)
-            else:
-                cand, _ = _ss_ptc(model, None if p0 is None else p0 / p0.sum())
-        cand = _clean(cand, 1e-10) if cand is not None else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        result = _steady_plan(model, plan, p0, mean, tol, unreachable_time, start)
+    return result
+
+
+def _steady_plan(model, plan, p0, mean, tol, unreachable_time, start):
+    """Run the methods of ``plan`` in turn and assemble the checked result."""
+    tried = []
+    p, used, best_res, f_p = None, None, np.inf, None
+    for m in plan:
+        if m == "gth":
+            cand, info = _ss_linear(model)
+        elif m == "closed_form":
+            model_mean = mean if model.boundary == "reflect" else None
+            cand, info = _ss_t1(model, model_mean)
+        elif m == "perron":
+            cand, info = _ss_perron(model)
+        else:
+            cand, info = _ss_ptc(model, None if p0 is None else p0 / p0.sum())
         res = np.inf
-        if cand is not None:
-            cand, res = _newton_polish(model, cand)
+        if isinstance(info, tuple):  # polished and checked (clean) already: residual and f
+            cand, res, f_c = _newton_polish(model, cand, info[0], f=info[1], return_rhs=True)
+        else:
+            cand = _clean(cand, 1e-10) if cand is not None else None
+            if cand is not None:
+                cand, res, f_c = _newton_polish(model, cand, return_rhs=True)
         ok = cand is not None and res <= tol
         tried.append(f"{m}: " + ("ok" if ok else ("no physical solution" if cand is None else
                                  f"residual {res:.2e}")))
         if cand is not None and (p is None or res < best_res):
-            p, used, best_res = cand, m, res
+            p, used, best_res, f_p = cand, m, res, f_c
         if ok:
             break
 
@@ -1136,24 +1364,22 @@ def steady_state(model, *, method="auto", p0=None, tol=1e-10, unreachable_time=1
             mean_rate=np.nan, mean_drift=np.nan, boundary_flux=np.nan,
             relaxation_time=np.nan, stiffness=np.nan, method=",".join(plan), nfev=0, njev=0)
         return res
-    inv = _invariants(model, p)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        relax, stiff = _tangent_spectrum(model, p)
+    inv = _invariants(model, p, f=f_p, res=best_res)
+    relax, stiff = _tangent_spectrum(model, p)
     success = inv["residual"] <= tol
     if not success:
         status, message = -1, (f"steady state not converged: residual {inv['residual']:.3g} > "
                                f"tol {tol:g} (" + "; ".join(tried) + ")")
-    elif np.isfinite(relax) and relax * model.rate_scale > unreachable_time:
+    elif math.isfinite(relax) and relax * model.rate_scale > unreachable_time:
         status = 1
         message = (f"steady state found by {used}; note: the slowest relaxation time is "
                    f"{relax:.3g} time units (stiffness {stiff:.2g}), so integrating from another "
                    f"state would not reach it before t = {unreachable_time:g}")
-    elif np.isinf(relax):
+    elif math.isinf(relax):
         status = 1
         message = (f"steady state found by {used}; it is not attracting from every state "
                    "(a zero or growing mode: the class range splits into parts that never mix)")
-    elif np.isnan(relax):
+    elif math.isnan(relax):
         status = 0
         message = (f"steady state found by {used} (relaxation time not available: the "
                    f"Jacobian has entries up to {np.abs(model.jacobian(0.0, p)).max():.1e})")
@@ -1323,12 +1549,11 @@ def _ivp(model, p0, times, method, rtol, atol, max_nfev):
         kwargs["jac"] = model.jacobian
     count = [0]
 
-    def fun(t, p):
+    def fun(t, p):  # (runs inside the np.errstate below)
         count[0] += 1
         if count[0] > max_nfev:
             raise _Budget
-        with np.errstate(all="ignore"):
-            return model.rhs(t, p)
+        return model.rhs(t, p)
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
