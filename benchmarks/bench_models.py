@@ -31,6 +31,8 @@ and the steady-state table also gives the medians.
 Run: /work/venv/bin/python benchmarks/bench_models.py  (about 4-6 minutes on one core)
      /work/venv/bin/python benchmarks/bench_models.py --only steady   (steady states
      against LSODA only, about a minute; writes models_steady_speed.csv only)
+     /work/venv/bin/python benchmarks/bench_models.py --only evolve   (time evolution
+     only, about 2 minutes; prints the ratios, writes nothing)
 """
 
 from __future__ import annotations
@@ -338,14 +340,30 @@ def print_steady(ratios):
               f"{r['t_cold'] * 1e3:6.3f} ms, {r['t_lsoda'] / r['t_cold']:5.1f} x)")
 
 
+def print_evolution(table):
+    print("\ntime evolution: segtopo vs the best scipy method (user defaults: finite-difference "
+          "Jacobian) at equal max error over the trajectory")
+    for case, target, seg, best, method in evolution_ratios(table):
+        ratio = best / seg if np.isfinite(seg) and np.isfinite(best) else np.nan
+        print(f"  {case:<34} error <= {target:.0e}: segtopo {seg * 1e3:8.2f} ms, best scipy "
+              f"({method}) {best * 1e3:8.2f} ms, ratio {ratio:5.2f} x")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=("steady",), default=None,
-                        help="'steady': run only the steady-state part (seconds, not minutes)")
+    parser.add_argument("--only", choices=("steady", "evolve"), default=None,
+                        help="'steady': only the steady-state part (seconds, not minutes); "
+                             "'evolve': only the time evolution (prints the ratios, writes "
+                             "nothing)")
     args = parser.parse_args(argv)
     rows = []
     t0 = time.perf_counter()
     RESULTS.mkdir(parents=True, exist_ok=True)
+    if args.only == "evolve":
+        bench_evolution(rows)
+        print(f"\nevolution benchmark took {time.perf_counter() - t0:.0f} s")
+        print_evolution(pd.DataFrame(rows))
+        return
     # --only steady: LSODA is all the speed table needs (BDF and Radau feed the figure)
     ratios = bench_steady(rows, methods=("LSODA",) if args.only == "steady" else
                           ("LSODA", "BDF", "Radau"))
@@ -361,12 +379,7 @@ def main(argv=None):
     save_figure(RESULTS / "models_work_precision.png", plot(table))
     print(f"\nbenchmark took {time.perf_counter() - t0:.0f} s\n")
     print_steady(ratios)
-    print("\ntime evolution: segtopo vs the best scipy method (user defaults: finite-difference "
-          "Jacobian) at equal max error over the trajectory")
-    for case, target, seg, best, method in evolution_ratios(table):
-        ratio = best / seg if np.isfinite(seg) and np.isfinite(best) else np.nan
-        print(f"  {case:<34} error <= {target:.0e}: segtopo {seg * 1e3:8.2f} ms, best scipy "
-              f"({method}) {best * 1e3:8.2f} ms, ratio {ratio:5.2f} x")
+    print_evolution(table)
     print(f"\nwrote {RESULTS / 'models_work_precision.csv'}, .png and models_steady_speed.csv")
 
 

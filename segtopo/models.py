@@ -77,12 +77,17 @@ then read-only, so the cache cannot go stale. Reuse one model instance for repea
 solves (fits): a steady state then takes 40-110 microseconds for 4..9 classes.
 :func:`evolve` integrates in time: exactly (matrix exponential) for linear models,
 otherwise with scipy's ``LSODA`` and the analytic Jacobian (the fastest at equal
-trajectory error in ``benchmarks/bench_models.py``) at ``atol=1e-14``, far below every
-physical component,
-which keeps the solution away from the spurious attractor with ``S < 0`` that explicit
-methods and loose tolerances fall into. A run that fails, warns, or leaves the simplex is
-redone with ``Radau`` (then with ``atol / 1000``) and otherwise reported as a failure with
-NaN in ``p``, never returned as a success.
+trajectory error in ``benchmarks/bench_models.py``): "try fast, verify, fall back". With
+the default ``atol=None`` it first runs at ``atol = max(1e-14, 1e-3 rtol)`` on a short leash
+(3000 evaluations; stopped once an evaluated state has a fraction below ``-100 atol`` or
+20 evaluated states have one below ``-10 atol``)
+and accepts the result only if every output time has ``min p >= -10 atol``, ``S > 0`` and
+``|sum p - 1| <= 10 atol`` and the solver did not warn; otherwise it redoes the run at
+``atol=1e-14``, far below every physical component, which keeps the solution away from the
+spurious attractor with ``S < 0`` that explicit methods and loose tolerances fall into. A
+run that fails, warns, or leaves the simplex is then redone with ``Radau`` (then with
+``atol / 1000``) and otherwise reported as a failure with NaN in ``p``, never returned as
+a success. An explicit ``atol`` is used as given (no loose first try).
 
 Weights are handled in log space: ``lambda`` up to +-50 and weight ratios of 1e+-300
 neither overflow nor lose the classes that matter.
@@ -1407,9 +1412,14 @@ def _check_times(t):
 
 
 _IVP_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+_SAFE_ATOL = 1e-14  # far below every physical component: no run fell into S < 0 with it
+_FAST_ATOL = 1e-3  # first try of "auto" with atol=None: atol = max(_SAFE_ATOL, 1e-3 rtol)
+_FAST_NFEV = 3_000  # its budget (successful runs of the benchmark cases take 100-1200)
+_FAST_GUARD = 100  # it stops at any evaluated state with a fraction below -100 atol,
+_FAST_STRIKES = 20  # or after 20 evaluated states below -10 atol (a few are Newton overshoots)
 
 
-def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=1e-14, normalise=False,
+def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=None, normalise=False,
            max_nfev=300_000, **params) -> ModelResult:
     """Integrate the master equation from ``p0`` and return the distribution at times ``t``.
 
@@ -1426,11 +1436,17 @@ def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=1e-14, normalise=Fals
     method : {"auto", "expm", "RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA"}
         ``"auto"``: the exact matrix exponential for linear models; otherwise ``"LSODA"``
         with the analytic Jacobian (the fastest at equal error in the benchmark), checked,
-        and if it fails or leaves the simplex ``"Radau"`` (then with ``atol / 1000``).
+        and if it fails or leaves the simplex ``"Radau"`` (then with ``atol / 1000``); with
+        ``atol=None`` LSODA first tries ``atol = max(1e-14, 1e-3 rtol)``, accepted only if
+        the whole output trajectory passes the checks (``min p >= -10 atol``, ``S > 0``,
+        ``|sum p - 1| <= 10 atol``, no solver warning), else redone at ``atol=1e-14``.
         Implicit scipy methods always get the analytic Jacobian.
-    rtol, atol : float, optional
-        Tolerances for the scipy methods (defaults 1e-8, 1e-14). ``atol`` must stay far
-        below the smallest component that matters; with looser values the nonlinear
+    rtol : float, optional
+        Relative tolerance for the scipy methods, in (0, 1) (default 1e-8).
+    atol : float or None, optional
+        Absolute tolerance, > 0. None (default): ``"auto"`` tries the loose value above
+        and falls back to 1e-14; the other methods use 1e-14. A given ``atol`` must stay
+        far below the smallest component that matters; with looser values the nonlinear
         models can fall into the spurious attractor with ``S < 0``.
     normalise : bool, optional
         Rescale ``p0`` to sum 1 instead of raising.
@@ -1463,21 +1479,33 @@ def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=1e-14, normalise=Fals
     a = model.linear_matrix()
     if method == "expm" and a is None:
         raise InputError("method 'expm' needs a linear model (uniform weights)")
+    rtol = _as_float(rtol, name="rtol")
+    if not 0 < rtol < 1:
+        raise InputError(f"rtol must be in (0, 1), got {rtol!r}")
+    safe = _SAFE_ATOL if atol is None else _as_float(atol, name="atol")
+    if not safe > 0:
+        raise InputError(f"atol must be > 0, got {atol!r}")
+    trial = False  # True: attempts[0] is the loose-atol try, verified strictly
     if method == "auto":
         if a is not None:
-            attempts = [("expm", atol)]
+            attempts = [("expm", safe)]
         else:  # fastest at equal error in benchmarks/bench_models.py, then the safest
-            attempts = [("LSODA", atol), ("Radau", atol), ("Radau", atol * 1e-3)]
+            attempts = [("LSODA", safe), ("Radau", safe), ("Radau", safe * 1e-3)]
             # LSODA gets a short leash: when it struggles, Radau is the better bet
+            fast = max(_SAFE_ATOL, _FAST_ATOL * rtol)
+            if atol is None and fast > safe:  # try fast, verify, else the safe setting
+                attempts.insert(0, ("LSODA", fast))
+                trial = True
     else:
-        attempts = [(method, atol)] if method == "expm" else [(method, atol), (method, atol * 1e-3)]
+        attempts = [(method, safe)] if method == "expm" else [(method, safe), (method, safe * 1e-3)]
     nfev = njev = 0
     message = ""
     status = 0
     y = None
     notes = []
     use = attempts[0][0]
-    for use, cur_atol in attempts:
+    for k, (use, cur_atol) in enumerate(attempts):
+        strict = trial and k == 0
         if use == "expm":
             y = np.empty((times.size, model.n_classes))
             for i, ti in enumerate(times):
@@ -1485,7 +1513,10 @@ def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=1e-14, normalise=Fals
             message = "exact solution (matrix exponential)"
             break
         budget = max_nfev if (use != "LSODA" or method != "auto") else min(max_nfev, 20_000)
-        sol, msg, warned = _ivp(model, p0, times, use, rtol, cur_atol, budget)
+        if strict:  # the loose try must be cheap when it goes wrong: a short leash
+            budget = min(budget, _FAST_NFEV)
+        sol, msg, warned = _ivp(model, p0, times, use, rtol, cur_atol, budget,
+                                guard=_FAST_GUARD * cur_atol if strict else None)
         nfev += sol.nfev if sol is not None else 0
         njev += sol.njev if sol is not None else 0
         if sol is None or not sol.success or warned:
@@ -1493,7 +1524,8 @@ def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=1e-14, normalise=Fals
             notes.append(f"{use} at atol={cur_atol:g} failed")
             continue
         yy = sol.y.T
-        bad = _left_simplex(model, yy, max(10 * cur_atol, 1e-13))
+        bad = (_left_simplex(model, yy, max(10 * cur_atol, 1e-13), strict=strict)
+               if sol.y.shape[1] == times.size else "missing output times")
         if bad is None:
             y, status = yy, 0
             message = f"{use} (rtol={rtol:g}, atol={cur_atol:g}): {msg}"
@@ -1526,16 +1558,25 @@ def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=1e-14, normalise=Fals
         stiffness=np.nan, method=use, nfev=nfev, njev=njev, **inv)
 
 
-def _left_simplex(model, y, tol):
+def _left_simplex(model, y, tol, *, strict=False):
+    """Why the trajectory ``y`` (T, K) is not physical, or None.
+
+    ``strict`` (the loose-``atol`` first try of :func:`evolve`): also ``S > 0`` at every
+    output time and ``|sum p - 1| <= tol``.
+    """
     if not np.all(np.isfinite(y)):
         return "non-finite values"
     if y.min() < -tol:
         return f"min p = {y.min():.3g}"
+    if strict:
+        drift = np.abs(y.sum(axis=1) - 1).max()
+        if drift > tol:
+            return f"|sum p - 1| = {drift:.3g}"
     for _, _, lw in model.terms:
         wt = np.exp(lw - lw[np.isfinite(lw)].max())
         s = y @ wt
-        if np.any(s < -tol):
-            return f"S = {s.min():.3g} < 0"
+        if np.any(s <= 0) if strict else np.any(s < -tol):
+            return f"S = {s.min():.3g} <= 0"
     return None
 
 
@@ -1543,16 +1584,41 @@ class _Budget(Exception):
     pass
 
 
-def _ivp(model, p0, times, method, rtol, atol, max_nfev):
+class _Unphysical(Exception):
+    pass
+
+
+def _ivp(model, p0, times, method, rtol, atol, max_nfev, *, guard=None):
+    """``solve_ivp`` with a budget of ``max_nfev`` right-hand-side calls.
+
+    ``guard`` (the loose first try of :func:`evolve`): give up as soon as the solver
+    evaluates the right-hand side or the Jacobian at a state with ``min p < -guard``, or
+    evaluates more than ``_FAST_STRIKES`` states with ``min p < -guard / 10``: such a run
+    is on its way out of the simplex and would be redone anyway, so stop paying for it.
+    """
     kwargs = {}
     if method in ("Radau", "BDF", "LSODA"):
-        kwargs["jac"] = model.jacobian
+        if guard is None:
+            kwargs["jac"] = model.jacobian
+        else:
+            def jac(t, p):
+                if not p.min() >= -guard:
+                    raise _Unphysical
+                return model.jacobian(t, p)
+            kwargs["jac"] = jac
     count = [0]
+
+    near = None if guard is None else 0.1 * guard
+    strikes = [0]
 
     def fun(t, p):  # (runs inside the np.errstate below)
         count[0] += 1
         if count[0] > max_nfev:
             raise _Budget
+        if near is not None and not p.min() >= -near:  # a few are Newton overshoots
+            strikes[0] += 1
+            if strikes[0] > _FAST_STRIKES or not p.min() >= -guard:
+                raise _Unphysical
         return model.rhs(t, p)
 
     with warnings.catch_warnings(record=True) as caught:
@@ -1564,6 +1630,9 @@ def _ivp(model, p0, times, method, rtol, atol, max_nfev):
             except _Budget:
                 return None, (f"gave up after {max_nfev} right-hand-side evaluations: the "
                               "problem is too stiff or too nonlinear at these tolerances"), False
+            except _Unphysical:
+                return None, (f"stopped: the solver evaluated states with fractions below "
+                              f"-{near:g} (on its way out of the simplex)"), False
     msg = sol.message
     if caught:
         msg += "; solver warnings: " + "; ".join(sorted({str(w.message) for w in caught}))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from segtopo import models as M
+from segtopo._validate import InputError
 
 
 def exact_t1_paper(a_plus, a_minus):
@@ -113,3 +114,54 @@ def test_linear_matrix_returns_a_copy():
     a = model.linear_matrix()
     a[0, 0] = 123.0
     assert model.linear_matrix()[0, 0] != 123.0
+
+
+# --------------------------------------------------------------------------------------
+# evolve: "try fast, verify, fall back" with atol=None
+
+_TIMES = np.concatenate([[0.0], np.geomspace(1e-3, 30, 59)])
+_HEX = [0, 0, 1, 0, 0, 0]
+
+
+def _reference(lam):
+    return M.evolve("proliferation", _HEX, _TIMES, method="Radau", rtol=1e-12, atol=1e-18,
+                    lambda_=lam)
+
+
+@pytest.mark.parametrize("lam,rtol", [(5.0, 1e-3), (5.0, 1e-6), (10.0, 1e-3), (10.0, 1e-6)])
+def test_loose_first_try_is_accepted_only_when_verified(lam, rtol):
+    ref = _reference(lam)
+    r = M.evolve("proliferation", _HEX, _TIMES, rtol=rtol, lambda_=lam)
+    assert r.success, r.message
+    assert r.y.min() >= 0 and np.abs(r.y.sum(axis=1) - 1).max() <= 1e-12
+    # the loose try is kept or replaced by the safe run; either way the trajectory is right
+    assert np.abs(r.y - ref.y).max() <= 1e3 * rtol
+    if "after:" in r.message:  # the loose try was rejected and said so
+        assert f"atol={max(1e-14, 1e-3 * rtol):g}" in r.message and "atol=1e-14" in r.message
+
+
+def test_loose_try_falling_into_the_spurious_attractor_is_redone():
+    # at lambda = 10 LSODA at atol = 1e-3 rtol heads for p = (0, 0, 1/3, 5/9, 10/27, -7/27)
+    trial, msg, _ = M._ivp(M.make_model("proliferation", lambda_=10.0), np.asarray(_HEX, float),
+                           _TIMES, "LSODA", 1e-6, 1e-9, 5000, guard=1e-8)
+    assert trial is None and "below" in msg
+    r = M.evolve("proliferation", _HEX, _TIMES, rtol=1e-6, lambda_=10.0)
+    assert r.success and "atol=1e-09 failed" in r.message and "atol=1e-14" in r.message
+    assert np.abs(r.y - _reference(10.0).y).max() <= 1e-5
+
+
+def test_explicit_atol_is_used_as_given():
+    r = M.evolve("proliferation", _HEX, _TIMES, rtol=1e-6, atol=1e-14, lambda_=5.0)
+    assert r.success and "after:" not in r.message and "atol=1e-14" in r.message
+    r = M.evolve("proliferation", _HEX, _TIMES, rtol=1e-6, lambda_=5.0)
+    assert r.success and "atol=1e-09" in r.message  # the verified loose run
+
+
+@pytest.mark.parametrize("key,value,match", [("rtol", 0.0, "rtol must be in"),
+                                              ("rtol", 2.0, "rtol must be in"),
+                                              ("rtol", np.nan, "rtol must be finite"),
+                                              ("atol", -1e-9, "atol must be > 0"),
+                                              ("atol", "x", "atol must be a number")])
+def test_evolve_rejects_bad_tolerances(key, value, match):
+    with pytest.raises(InputError, match=match):
+        M.evolve("proliferation", _HEX, 1.0, lambda_=1.0, **{key: value})
