@@ -26,39 +26,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import sparse
 
 from segtopo import segment as seg
-from segtopo import synthetic, topology
+from segtopo import synthetic
 from segtopo._atomic import write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def class_misses(labels, tissue):
-    """Qualifying cells and their misses: dict(cells, ok, nomatch, more, fewer)."""
-    g = tissue.labels.ravel().astype(np.int64)
-    p = labels.ravel().astype(np.int64)
-    keep = (g > 0) & (p > 0)
-    inter = sparse.coo_matrix(
-        (np.ones(int(keep.sum())), (g[keep], p[keep])), shape=(g.max() + 1, p.max() + 1)
-    ).tocsr()
-    best = np.asarray(inter.argmax(axis=1)).ravel()
-    overlap = np.asarray(inter.max(axis=1).todense()).ravel()
-    area_g = np.bincount(g, minlength=g.max() + 1)
-    area_p = np.bincount(p, minlength=p.max() + 1)
-    iou = overlap / np.maximum(area_g + area_p[best] - overlap, 1)
-    cells = topology.cell_table(labels)
-    n_pred = np.zeros(p.max() + 1, np.int64)
-    n_pred[cells["label"].to_numpy()] = cells["n_neighbors"].to_numpy()
-    truth = tissue.truth
-    qualify = (truth["min_edge_length"] > 4) & ~truth["is_border"]
-    lab = truth.loc[qualify, "label"].to_numpy()
-    diff = n_pred[best[lab]] - truth.loc[qualify, "n_neighbors"].to_numpy()
-    match = iou[lab] > 0.5
-    return dict(cells=len(lab), ok=int((match & (diff == 0)).sum()),
-                nomatch=int((~match).sum()), more=int((match & (diff > 0)).sum()),
-                fewer=int((match & (diff < 0)).sum()))
 
 
 def naive(image):
@@ -88,8 +61,8 @@ def main(argv=None):
         tissue = synthetic.voronoi_tissue(tuple(args.shape), cell_diameter=20, seed=s)
         image = synthetic.render_membrane(tissue.labels, seed=s)
         for name, method in variants.items():
-            r = class_misses(method(image), tissue)
-            rows.append(dict(seed=s, method=name, share=r["ok"] / r["cells"], **r))
+            r = synthetic.score_polygon_classes(method(image), tissue)
+            rows.append(dict(seed=s, method=name, **r))
     table = pd.DataFrame(rows)
     for name, t in table.groupby("method", sort=False):
         pooled = t["ok"].sum() / t["cells"].sum()

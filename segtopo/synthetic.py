@@ -70,6 +70,7 @@ __all__ = [
     "voronoi_tissue",
     "render_membrane",
     "proliferating_timelapse",
+    "score_polygon_classes",
     "DEFAULT_NOISE",
 ]
 
@@ -651,6 +652,58 @@ def _default_gain(dtype):
             return 4000.0, 100.0
         return 80.0, 10.0
     return None, 0.0
+
+
+def score_polygon_classes(labels, tissue: SyntheticTissue, *, min_edge: float = 4.0) -> dict:
+    """Score how many qualifying true cells a label image gives their exact polygon class.
+
+    Qualifying cells are interior in the truth (``~is_border``) with every true edge longer
+    than ``min_edge`` pixels. A cell gets its class when the labelled cell overlapping it
+    most has IoU > 0.5 with it and its ``segtopo.topology.cell_table`` ``n_neighbors`` equals
+    the true class.
+
+    Parameters
+    ----------
+    labels : (M, N) ndarray of int
+        A segmentation of the tissue's image (0 = background / membrane).
+    tissue : SyntheticTissue
+        The truth.
+    min_edge : float
+        Edge length (pixels) from which a cell qualifies.
+
+    Returns
+    -------
+    dict
+        ``cells`` (qualifying), ``ok`` (exact class), ``nomatch`` (no cell at IoU > 0.5),
+        ``more`` / ``fewer`` (matched, too many / too few sides) and ``share`` = ok / cells.
+    """
+    from scipy import sparse
+
+    from segtopo.topology import cell_table
+
+    g = tissue.labels.ravel().astype(np.int64)
+    p = check_labels(labels).ravel().astype(np.int64)
+    keep = (g > 0) & (p > 0)
+    inter = sparse.coo_matrix(
+        (np.ones(int(keep.sum())), (g[keep], p[keep])), shape=(g.max() + 1, p.max() + 1)
+    ).tocsr()
+    best = np.asarray(inter.argmax(axis=1)).ravel()
+    overlap = np.asarray(inter.max(axis=1).todense()).ravel()
+    area_g = np.bincount(g, minlength=g.max() + 1)
+    area_p = np.bincount(p, minlength=p.max() + 1)
+    iou = overlap / np.maximum(area_g + area_p[best] - overlap, 1)
+    cells = cell_table(labels)
+    n_pred = np.zeros(p.max() + 1, np.int64)
+    n_pred[cells[C.LABEL].to_numpy()] = cells[C.N_NEIGHBORS].to_numpy()
+    truth = tissue.truth
+    qualify = (truth[MIN_EDGE_LENGTH] > min_edge) & ~truth[C.IS_BORDER]
+    lab = truth.loc[qualify, C.LABEL].to_numpy()
+    diff = n_pred[best[lab]] - truth.loc[qualify, C.N_NEIGHBORS].to_numpy()
+    match = iou[lab] > 0.5
+    ok = int((match & (diff == 0)).sum())
+    return {"cells": len(lab), "ok": ok, "nomatch": int((~match).sum()),
+            "more": int((match & (diff > 0)).sum()), "fewer": int((match & (diff < 0)).sum()),
+            "share": ok / len(lab) if len(lab) else float("nan")}
 
 
 def render_membrane(

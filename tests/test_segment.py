@@ -414,35 +414,11 @@ def test_segment_stack_takes_one_correction_per_frame(tissue):
 
 
 def exact_class_share(labels, tissue):
-    """Share of the qualifying cells that get their exact polygon class, and their number.
+    """Share of the qualifying cells that get their exact polygon class, and their number."""
+    from segtopo.synthetic import score_polygon_classes
 
-    Qualifying: interior cells of the truth (``~is_border``) whose true edges are all
-    longer than 4 px. A cell gets its class when the segmented cell overlapping it most
-    has IoU > 0.5 with it and ``cell_table(labels).n_neighbors`` equals the true class.
-    """
-    from scipy import sparse
-
-    from segtopo.topology import cell_table
-
-    g = tissue.labels.ravel().astype(np.int64)
-    p = labels.ravel().astype(np.int64)
-    keep = (g > 0) & (p > 0)
-    inter = sparse.coo_matrix(
-        (np.ones(int(keep.sum())), (g[keep], p[keep])), shape=(g.max() + 1, p.max() + 1)
-    ).tocsr()
-    best = np.asarray(inter.argmax(axis=1)).ravel()
-    overlap = np.asarray(inter.max(axis=1).todense()).ravel()
-    area_g = np.bincount(g, minlength=g.max() + 1)
-    area_p = np.bincount(p, minlength=p.max() + 1)
-    iou = overlap / np.maximum(area_g + area_p[best] - overlap, 1)
-    cells = cell_table(labels)
-    n_pred = np.zeros(p.max() + 1, np.int64)
-    n_pred[cells["label"].to_numpy()] = cells["n_neighbors"].to_numpy()
-    truth = tissue.truth
-    qualify = (truth["min_edge_length"] > 4) & ~truth["is_border"]
-    lab = truth.loc[qualify, "label"].to_numpy()
-    ok = (iou[lab] > 0.5) & (n_pred[best[lab]] == truth.loc[qualify, "n_neighbors"].to_numpy())
-    return float(ok.mean()), len(lab)
+    score = score_polygon_classes(labels, tissue)
+    return score["share"], score["cells"]
 
 
 def test_synthetic_voronoi_cells_get_their_exact_polygon_class():
