@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from segtopo import _columns as C
 from segtopo import stats
+from segtopo.figures._axes import axes_or_new
 
 __all__ = ["POLYGON_COLORS", "BORDER_COLOR", "polygon_color_image", "plot_polygon_overlay",
            "plot_cedh"]
@@ -85,13 +85,9 @@ def plot_polygon_overlay(
     matplotlib.figure.Figure
     """
     labels = np.asarray(labels)
-    if ax is None:
-        h, w = labels.shape
-        scale = 7.0 / max(h, w)
-        fig = Figure(figsize=(max(w * scale, 3.5) + 1.6, max(h * scale, 3.0)))
-        ax = fig.add_subplot()
-    else:
-        fig = ax.figure
+    h, w = labels.shape
+    scale = 7.0 / max(h, w)
+    fig, ax = axes_or_new(ax, (max(w * scale, 3.5) + 1.6, max(h * scale, 3.0)))
     if image is not None:
         img = np.asarray(image, dtype=float)
         lo, hi = np.percentile(img, [1, 99.5])
@@ -143,11 +139,7 @@ def plot_cedh(
     -------
     matplotlib.figure.Figure
     """
-    if ax is None:
-        fig = Figure(figsize=(5.0, 3.4))
-        ax = fig.add_subplot()
-    else:
-        fig = ax.figure
+    fig, ax = axes_or_new(ax, (5.0, 3.4))
     t = cedh_table
     if C.FRAME in t.columns:
         t = t[t[C.FRAME] == frame]

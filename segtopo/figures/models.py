@@ -13,6 +13,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from segtopo import _columns as C
+from segtopo.figures._axes import axes_or_new
 
 __all__ = ["plot_cedh_models", "plot_cedh_panels", "plot_model_result"]
 
@@ -39,11 +40,7 @@ def plot_cedh_models(comparison: pd.DataFrame, models=None, *, ax=None, title=No
     -------
     matplotlib.figure.Figure
     """
-    if ax is None:
-        fig = Figure(figsize=(5.2, 3.6))
-        ax = fig.add_subplot(1, 1, 1)
-    else:
-        fig = ax.figure
+    fig, ax = axes_or_new(ax, (5.2, 3.6))
     n = comparison[C.N_NEIGHBORS].to_numpy()
     fixed = {C.N_NEIGHBORS, C.COUNT, C.FRACTION, C.CI_LOW, C.CI_HIGH, C.FRAME}
     if models is None:
@@ -114,11 +111,7 @@ def plot_model_result(result, *, ax=None, title=None) -> Figure:
     -------
     matplotlib.figure.Figure
     """
-    if ax is None:
-        fig = Figure(figsize=(5.2, 3.6))
-        ax = fig.add_subplot(1, 1, 1)
-    else:
-        fig = ax.figure
+    fig, ax = axes_or_new(ax, (5.2, 3.6))
     classes = np.asarray(result.classes)
     if result.t is None or result.y is None:
         ax.bar(classes, np.asarray(result.p, float), width=0.7, color="tab:blue")
