@@ -1556,7 +1556,13 @@ def _run_figures(stack: Stack, folder: Path, kw: dict) -> list[str]:
     fig = FI.plot_cedh(_for_plot(pd.read_csv(folder / "cedh.csv")), label=stack.name)
     save_figure(folder / "cedh.png", fig, dpi=dpi)
     out.append("cedh.png")
+    return out + _tracking_figures(folder, dpi)
+
+
+def _tracking_figures(folder: Path, dpi: int) -> list[str]:
+    """Draw sigma_n and a_n figures from the tables in ``folder``; return the files written."""
     FT = _optional_module("segtopo.figures.tracking")
+    out = []
     if FT is not None and (folder / "sigma.csv").is_file() and hasattr(FT, "plot_sigma"):
         with open(folder / "sigma_fit.json") as fh:
             fit = json.load(fh)
@@ -1957,17 +1963,7 @@ def _summary_figures(outdir: Path, plan: Plan, dpi: int) -> list[str]:
         save_figure(summary / "models.png", FM.plot_cedh_models(
             wide, title=f"{plan.scene.name}: model steady states"), dpi=dpi)
         out.append("models.png")
-    FT = _optional_module("segtopo.figures.tracking")
-    if FT is not None and (summary / "sigma.csv").is_file() and hasattr(FT, "plot_sigma"):
-        with open(summary / "sigma_fit.json") as fh:
-            fit = json.load(fh)
-        save_figure(summary / "sigma.png", FT.plot_sigma(pd.read_csv(summary / "sigma.csv"),
-                                                         fit), dpi=dpi)
-        out.append("sigma.png")
-    if FT is not None and (summary / "a_n.csv").is_file() and hasattr(FT, "plot_a_n"):
-        save_figure(summary / "a_n.png", FT.plot_a_n(pd.read_csv(summary / "a_n.csv")), dpi=dpi)
-        out.append("a_n.png")
-    return out
+    return out + _tracking_figures(summary, dpi)
 
 
 def _run_batch_stage(outdir: Path, stage: str, key: str, func, folder: Path | None = None
