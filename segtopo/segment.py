@@ -38,7 +38,22 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    tissues at ``D = 20``, edge fragments kept: qualifying interior cells with a
    wrong class drop from 6.8 % to 5.7 %; on the embryo frames the CEDH L1
    drops from 0.057 / 0.041 to 0.041 / 0.034).
-6. *Edge fragments*: cells cut by the image edge, smaller than
+6. *Edge slivers*: a cell whose centre lies outside the field of view shows as a strip
+   2 px to ``D / 4`` deep between a membrane and the image edge, too thin for a seed, so
+   step 2 gives it to the cell across the membrane. Where the ridge map has a ridge in
+   front of an edge pixel, that pixel seeds a sliver; the border cells are flooded again
+   near the edge from their cores and these seeds, and a piece becomes a cell of its own
+   when the boundary found is a membrane (mean ridge >= 0.5 x the median membrane ridge
+   near that edge), it is 2 px to ``D / 4`` deep and at most half of what is left of its
+   cell. Measured on synthetic tissues (``D = 20``, default noise): 17 of 20 true slivers
+   2-4 px deep get their own cell (5 of 20 without this step), 20 of 21 slivers made are
+   true cells; qualifying interior cells with their exact class 94.0 % -> 94.3 %; division
+   F1 of tracking from noisy synthetic movies 0.833 -> 0.882, because a cell no longer
+   covers a true sliver too (the CTC measures then map it to two true cells). On the
+   embryo frames, where the annotator drew those slivers as outside, F1 0.947 / 0.945 ->
+   0.939 / 0.940 and CEDH L1 0.047 / 0.044 -> 0.054 / 0.037. Off with
+   ``edge_slivers=False``, and never with user seeds or in cells a correction touches.
+7. *Edge fragments*: cells cut by the image edge, smaller than
    ``edge_fragments`` x the median cell area and at least 5 px thick, become
    background 0 (pieces of cells mostly outside the field of view; a 0-region
    that thick reads as outside in ``segtopo.topology``, so their neighbours
@@ -55,7 +70,7 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    ``segtopo.track`` reports more divisions of border mothers (which sigma_n
    leaves out). The tissue mask
    (optional) sets its outside to 0.
-7. *Four-cell vertices* (optional, ``resolve_vertices=True``; applied before step 6).
+8. *Four-cell vertices* (optional, ``resolve_vertices=True``; applied before step 7).
    Where four cells meet within a pixel or two, the pixel grid decides almost by
    chance which opposite pair (A-B or C-D) touches, and a 1-pixel contact gives two
    cells a side each. For every pair touching by 1-2 pixel contacts next to two cells
@@ -142,6 +157,9 @@ _PIECE_FRACTION = 0.15  # smallest piece of a cell cut by a painted membrane
 _FINE_REL = 24  # fine-pass core erosion = diameter / _FINE_REL
 _RIDGE_REL = 18  # fine-pass ridge map: Gaussian of sigma diameter / _RIDGE_REL ...
 _SURROUND_REL = 7  # ... minus its surround, a Gaussian of sigma diameter / _SURROUND_REL
+_SLIVER_DEPTH_REL = 4  # edge slivers up to diameter / _SLIVER_DEPTH_REL px deep are looked for
+_SLIVER_RIDGE = 0.5  # ... behind a membrane ridge of >= this x the image's median membrane ridge
+_SLIVER_DIP = 0.15  # ... which the edge pixel lies below by >= this x the median ridge
 _VERTEX_KEEP = 0.0  # px: an A-B contact at a 4-cell vertex goes when the C-D offset exceeds this
 _VERTEX_JOIN = 0.5  # px: ... and C-D are made to touch when it exceeds this
 _VERTEX_REACH = 0.6  # edges around a four-cell vertex are fitted up to diameter x this from it
@@ -469,6 +487,123 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
     return lut[lab]
 
 
+def _split_edge_slivers(lab: np.ndarray, g: np.ndarray, diameter: float, keep=None):
+    """Give their own label to slivers of cells that lie beyond a membrane along the image edge.
+
+    A cell whose centre is outside the field of view shows as a strip a few pixels deep
+    between a membrane and the image edge: too thin for a seed of its own, so the watershed
+    gives it to the cell on the other side of the membrane, which then reaches the edge
+    across a membrane. On each side of the image in turn (a strip ``2 w + 1`` px deep,
+    ``w = diameter / _SLIVER_DEPTH_REL``), an edge pixel seeds a sliver where the ridge map
+    ``g`` has a ridge within ``w`` px in front of it that the edge pixel lies below; the
+    border cells are flooded again in the strip from their cores (``w`` px and more from
+    the edge) and from those seeds, and a flooded piece becomes a cell when the boundary
+    found between it and its cell is a membrane (mean ridge >= ``_SLIVER_RIDGE`` x the
+    strip's median membrane ridge), it is 2 to ``w`` px deep and at least ``w`` px large,
+    and it is at most half of what is left of its cell. Labels in ``keep`` (e.g. cells a
+    correction touched) are left as they are. New slivers are numbered after the existing
+    labels, side by side (top, bottom, left, right) in raster order of the strip.
+    """
+    w = max(2, int(round(diameter / _SLIVER_DEPTH_REL)))
+    depth = 2 * w + 1
+    if lab.max(initial=0) == 0 or min(lab.shape) < 2 * depth:
+        return lab
+    out = lab.copy()
+    area = np.bincount(lab.ravel())
+    for view in (lambda a: a, lambda a: a[::-1], lambda a: a.T, lambda a: a.T[::-1]):
+        strip = view(out)[:depth]
+        top = int(out.max())
+        if len(area) < top + 1:
+            area = np.bincount(out.ravel(), minlength=top + 1)
+        new = _slivers_in_strip(np.ascontiguousarray(strip), view(g)[:depth], w, top, area,
+                                keep)
+        if new is not None:
+            strip[...] = new
+            area = np.bincount(out.ravel(), minlength=int(out.max()) + 1)
+    return out
+
+
+def _slivers_in_strip(lab, g, w, top, area, keep):
+    """:func:`_split_edge_slivers` on one side: ``lab`` / ``g`` are its strip, row 0 the edge.
+
+    Returns the new strip labels (slivers numbered from ``top + 1``), or None if no sliver.
+    """
+    from skimage.measure import label as connected
+    from skimage.segmentation import watershed
+
+    la, lb, ia, ib = _contact_pairs(lab)
+    if len(la) == 0:
+        return None
+    flat_g = np.ascontiguousarray(g).ravel()
+    typical = float(np.median(np.maximum(flat_g[ia], flat_g[ib])))
+    if typical <= 0:
+        return None
+    peak = g[1 : w].max(axis=0)
+    seed = (peak >= _SLIVER_RIDGE * typical) & (g[0] <= peak - _SLIVER_DIP * typical)
+    seed &= lab[0] > 0
+    if keep is not None and len(keep):
+        seed &= ~np.isin(lab[0], keep)
+    if not seed.any():
+        return None
+    border = np.zeros(max(top, int(lab.max())) + 1, bool)
+    border[lab[0][seed]] = True
+    near = border[lab]
+    markers = np.where(near & (_cores(lab, 1) > 0), lab, 0)
+    markers[:w] = 0
+    markers[0][seed] = lab[0][seed] + top
+    flood = watershed(g, markers, mask=near)
+    # a pixel flooded from another cell's marker goes back to its own cell
+    own = np.where(flood > top, flood - top, flood)
+    flood = np.where(near & (own == lab), flood, lab)
+    # each 4-connected piece flooded from sliver seeds is a candidate (a cell can meet the
+    # edge twice), numbered top + 1, top + 2, ... in raster order
+    pieces = connected(np.where(flood > top, flood, 0), background=0, connectivity=1)
+    n = int(pieces.max())
+    if n == 0:
+        return None
+    parent = np.zeros(n + 1, np.int64)
+    parent[pieces.ravel()] = flood.ravel() - top
+    cand = np.where(pieces > 0, pieces + top, lab)
+    pa, pb, qa, qb = _contact_pairs(cand)
+    lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
+    pair = (hi > top) & (lo == parent[np.clip(hi - top, 0, n)])
+    k = hi[pair] - top
+    n_contact = np.bincount(k, minlength=n + 1)
+    ridge = np.bincount(k, np.maximum(flat_g[qa[pair]], flat_g[qb[pair]]), n + 1)
+    ridge = ridge / np.maximum(n_contact, 1)
+    rows = np.broadcast_to(np.arange(lab.shape[0])[:, None], lab.shape)
+    deep = np.zeros(n + 1)
+    deep[1:] = ndi.maximum(rows, pieces, np.arange(1, n + 1))
+    size = np.bincount(pieces.ravel(), minlength=n + 1)
+    # a sliver: behind a membrane, 2 px to w deep, at least w px, and at most half of what
+    # is left of its cell
+    ok = (n_contact > 0) & (ridge >= _SLIVER_RIDGE * typical) & (deep >= 1) & (deep < w)
+    ok &= (size >= w) & (size * 2 <= area[parent] - size)
+    ok[0] = False
+    # a cell that its slivers would cut in two (in the strip) keeps them
+    before = _n_pieces(lab, connected)
+    for _ in range(2):
+        if not ok.any():
+            return None
+        lut = np.concatenate([np.arange(top + 1), np.where(ok[1:], 0, parent[1:])])
+        lut[top + 1 :][ok[1:]] = top + np.arange(1, int(ok.sum()) + 1)
+        res = lut[cand].astype(np.int32)
+        after = _n_pieces(res, connected)
+        cut = after[: len(before)] > before
+        if not cut.any():
+            return res
+        ok[1:] &= ~cut[parent[1:]]
+    return None
+
+
+def _n_pieces(lab, connected) -> np.ndarray:
+    """Number of 4-connected pieces of every label (index = label)."""
+    pieces = connected(lab, background=0, connectivity=1)
+    owner = np.zeros(int(pieces.max()) + 1, np.int64)
+    owner[pieces.ravel()] = lab.ravel()
+    return np.bincount(owner[1:], minlength=int(lab.max()) + 1)
+
+
 def _drop_edge_fragments(lab: np.ndarray, fraction: float) -> np.ndarray:
     """Set to 0 the thick edge cells smaller than ``fraction`` x the median area.
 
@@ -515,6 +650,22 @@ def _add_lines(lab: np.ndarray) -> np.ndarray:
     out[ys, xs + hr[ys, xs]] = 0
     ys, xs = np.nonzero(down)
     out[ys + hd[ys, xs], xs] = 0
+    # a line can cut a thin strip (an edge sliver's 1-px tail) off its cell: the cell keeps
+    # its largest 4-connected piece, the cut-off pixels become membrane
+    from skimage.measure import label as connected
+
+    pieces = connected(out, background=0, connectivity=1)
+    owner = np.zeros(int(pieces.max()) + 1, np.int64)
+    owner[pieces.ravel()] = out.ravel()
+    if len(np.unique(owner[1:])) == len(owner) - 1:
+        return out
+    size = np.bincount(pieces.ravel(), minlength=len(owner))
+    order = np.lexsort((-size[1:], owner[1:])) + 1
+    first = np.ones(len(order), bool)
+    first[1:] = owner[order][1:] != owner[order][:-1]
+    keep = np.zeros(len(owner), bool)
+    keep[order[first]] = True
+    out[~keep[pieces]] = 0
     return out
 
 
@@ -870,6 +1021,7 @@ def segment(
     correction=None,
     min_area: float | None = None,
     edge_fragments: float = 0.2,
+    edge_slivers: bool = True,
     watershed_line: bool = False,
     resolve_vertices: bool = False,
 ) -> np.ndarray:
@@ -921,12 +1073,17 @@ def segment(
         Cells cut by the image edge whose area is below this fraction of the
         median cell area (and which are at least 5 px thick) become background
         0; their neighbours then count as border cells. 0 keeps every fragment.
+    edge_slivers : bool
+        Give their own label to slivers of cells mostly outside the field of view:
+        strips 2 px to ``cell_diameter / 4`` deep between a membrane and the image edge
+        (step 6 of the module documentation). Not done with user ``seeds``, nor for
+        cells that a correction mark touches.
     watershed_line : bool
         False (default): cells touch directly. True: cells are separated by
         1-pixel membrane lines of label 0.
     resolve_vertices : bool
         Re-decide contacts of 1-2 pixels at four-cell vertices from the sub-pixel
-        position of the four edges around them (step 7 of the module documentation):
+        position of the four edges around them (step 8 of the module documentation):
         the contact is removed when the image shows no edge between the two cells,
         and the other pair of cells is made to touch when its edge is resolved.
         Off by default (at a signal-to-noise ratio of 4 it gains 1.6 points of exact
@@ -1006,12 +1163,13 @@ def segment(
         edge_fragments=edge_fragments,
         lines=watershed_line,
         vertices=resolve_vertices,
+        slivers=edge_slivers and seeds is None,
     )
 
 
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
-    vertices=False,
+    vertices=False, slivers=False,
 ):
     """The pipeline of :func:`segment` on a validated float32 image."""
     from skimage.segmentation import watershed
@@ -1049,6 +1207,9 @@ def _segment(
         lab = _band_watershed(g, lab, mask)
     if mask is not None:
         lab[~mask] = 0
+    if slivers:
+        keep = None if corr is None else np.unique(lab[corr != 0])
+        lab = _split_edge_slivers(lab, g, diameter, keep)
     if vertices:
         lab = _resolve_vertices(lab, g, diameter)
     if edge_fragments > 0:
@@ -1393,3 +1554,4 @@ def _daughter_piece(cm, sp, a, b, g, r, piece_range):
     if not piece_range[0] <= int(piece.sum()) <= piece_range[1]:
         return None
     return piece
+

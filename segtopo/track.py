@@ -23,7 +23,15 @@ Divisions
 A division is one cell at t whose area is taken over at t+1 by two cells that are
 neighbours at t+1, each lying mostly (>= ``daughter_inside``) inside the mother, each
 holding at least ``min_daughter_fraction`` of the mother's area, and together covering at
-least ``division_coverage`` of it. Both daughters get NEW track ids whose
+least ``division_coverage`` of it. At the image edge a daughter may show only a sliver
+(less than ``min_daughter_fraction`` of the mother, its rest outside the view): it counts
+when it lies mostly (>= 0.5) inside the mother, its sister touches the image edge too,
+and the sister overlaps the mother with an IoU below 0.8. Otherwise the sliver is a piece
+of a neighbour coming into view: a sister that alone matches the mother that well is the
+mother itself, and a division plane cuts across the mother, never between it and the
+image edge (measured on synthetic movies: all 14 sliver divisions found from the true
+labels have a sister at the edge and a sister IoU of 0.5-0.8; the edge flicker of
+segmented movies mostly 0.7-0.9). Both daughters get NEW track ids whose
 ``parent_track_id`` is the mother's ``track_id``; the mother's track ends at t. This is the
 Cell Tracking Challenge (CTC) convention. Tissue Analyzer keeps the mother's id on one
 daughter instead: convert such lineages with :func:`segtopo.lineage.ctc_from_mother_id`
@@ -93,6 +101,8 @@ T1_COLUMNS = (C.FRAME, "track_a", "track_b", "kind")
 """Columns of the ``t1`` table."""
 
 PAIR_TRACK_COLUMNS = (C.FRAME, "track_a", "track_b", C.CONTACT)
+
+_SLIVER_SISTER_IOU = 0.8  # a daughter seen as an edge sliver needs a sister with a lower IoU
 
 
 class TrackingResult(NamedTuple):
@@ -577,7 +587,9 @@ def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, c
     # daughter may show only a sliver, then it must lie mostly inside the mother
     border_cur = np.concatenate([[False], cur.cells[C.IS_BORDER].to_numpy(bool)])
     border_prev = np.concatenate([[False], prev.cells[C.IS_BORDER].to_numpy(bool)])
-    fits = ((frac_m >= min_fraction) & (frac_in >= inside)) | (border_cur[ib] & (frac_in >= 0.5))
+    fits = ((frac_m >= min_fraction) & (frac_in >= inside)) | (
+        border_prev[ia] & border_cur[ib] & (frac_in >= 0.5)
+    )
     sel = is_new[ib] & fits
     if not sel.any():
         return []
@@ -608,6 +620,12 @@ def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, c
             cov = frac_m[ka] + frac_m[kb]
             if cov < coverage:
                 continue
+            if min(frac_m[ka], frac_m[kb]) < min_fraction and (
+                not (border_cur[a] and border_cur[b])
+                or max(inter[ka] / (area_prev[m] + cur.area[a] - inter[ka]),
+                       inter[kb] / (area_prev[m] + cur.area[b] - inter[kb])) >= _SLIVER_SISTER_IOU
+            ):
+                continue  # a sliver daughter: a neighbour's piece coming into view
             both = inter[ka] + inter[kb]
             score = both / (area_prev[m] + cur.area[a] + cur.area[b] - both)
             gain = score - link_iou[m]

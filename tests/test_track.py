@@ -45,6 +45,27 @@ def test_tracking_ground_truth_labels_reaches_tra_and_division_f1(movie, tracked
     assert scores["TRA"] >= 0.99
 
 
+def test_division_f1_from_noisy_images_on_the_hardest_benchmark_seeds(tmp_path):
+    # benchmarks/bench_track_accuracy.py pools 6 seeds; seeds 4 and 5 are its hardest
+    # (F1 0.812 / 0.773 before edge slivers had cells of their own, 0.884 / 0.848 after)
+    from segtopo.segment import segment_stack
+
+    tp = fp = fn = 0
+    for seed in (4, 5):
+        m = synthetic.proliferating_timelapse((300, 360), n_frames=10, seed=seed,
+                                              sigma_A=0.002, sigma_lambda=0.5)
+        lineage.write_ctc(tmp_path / f"gt{seed}", list(m.track_id_frames()), m.tracks,
+                          ground_truth=True)
+        frames = []
+        res = track(segment_stack(m.images), on_frame=lambda t, f, out=frames: out.append(f),
+                    frame_ids="ctc")
+        lineage.write_ctc(tmp_path / f"res{seed}", frames, res.tracks)
+        s = lineage.evaluate_ctc(tmp_path / f"res{seed}", tmp_path / f"gt{seed}")
+        assert s["valid"] == 1 and s["gt_divisions"] >= 80
+        tp, fp, fn = tp + s["division_tp"], fp + s["division_fp"], fn + s["division_fn"]
+    assert 2 * tp / (2 * tp + fp + fn) >= 0.85
+
+
 def test_daughters_get_new_ids_whose_parent_is_the_mother():
     a, b = _split_left_right()
     res = track([a, b], drift=False)
