@@ -48,7 +48,7 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    cell. Measured on synthetic tissues (``D = 20``, default noise): 17 of 20 true slivers
    2-4 px deep get their own cell (5 of 20 without this step), 20 of 21 slivers made are
    true cells; qualifying interior cells with their exact class 94.0 % -> 94.3 %; division
-   F1 of tracking from noisy synthetic movies 0.833 -> 0.882, because a cell no longer
+   F1 of tracking from noisy synthetic movies 0.833 -> 0.883, because a cell no longer
    covers a true sliver too (the CTC measures then map it to two true cells). On the
    embryo frames, where the annotator drew those slivers as outside, F1 0.947 / 0.945 ->
    0.939 / 0.940 and CEDH L1 0.047 / 0.044 -> 0.054 / 0.037. Off with
@@ -66,7 +66,8 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    in the annotator's outside region, most between 0.2 and 0.5 are cells there;
    F1 0.947 / 0.945 instead of 0.941 / 0.938, CEDH L1 0.047 / 0.044) and raises
    the division F1 of tracking from noisy synthetic movies from 0.837 to 0.859
-   (TRA 0.890 -> 0.951). Its cost: more edge cells flicker in time-lapses, so
+   (TRA 0.890 -> 0.951; these figures were measured before step 6 existed). Its
+   cost: more edge cells flicker in time-lapses, so
    ``segtopo.track`` reports more divisions of border mothers (which sigma_n
    leaves out). The tissue mask
    (optional) sets its outside to 0.
@@ -81,10 +82,11 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    0.5 px), otherwise the vertex is left four-fold, as annotators draw unresolved
    vertices. Only the 1-4 contact pixels change. Measured on synthetic Voronoi
    tissues (``D = 20``, 400 x 480 px, default noise, 6 seeds): qualifying interior
-   cells with their exact class 94.0 % -> 95.6 %; on the embryo frames F1 is
-   unchanged, the per-cell agreement of interior classes with the manual labels is
-   unchanged (0.831 -> 0.828 mean) and the CEDH L1 moves from 0.047 / 0.044 to
-   0.054 / 0.057. At the default SNR of 4 the sub-pixel evidence is weak (edges
+   cells with their exact class 94.3 % -> 95.9 %; on the embryo frames F1 is
+   unchanged (0.939 / 0.940) and the CEDH L1 moves from 0.054 / 0.037 to 0.063 /
+   0.050 (before step 6 existed: 0.047 / 0.044 to 0.054 / 0.057, per-cell agreement
+   of interior classes with the manual labels 0.831 -> 0.828). At the default SNR of
+   4 the sub-pixel evidence is weak (edges
    shorter than about 0.3 px are not resolved), so this is off by default.
 
 Manual-correction masks
@@ -1087,8 +1089,9 @@ def segment(
         the contact is removed when the image shows no edge between the two cells,
         and the other pair of cells is made to touch when its edge is resolved.
         Off by default (at a signal-to-noise ratio of 4 it gains 1.6 points of exact
-        polygon classes on synthetic tissues and leaves real-data accuracy unchanged,
-        at about 1 s per 10,000 cells).
+        polygon classes on synthetic tissues, leaves the embryo F1 unchanged but moves
+        its CEDH away from the manual one, L1 0.054 / 0.037 -> 0.063 / 0.050; about 1 s
+        per 10,000 cells).
 
     Returns
     -------

@@ -95,6 +95,20 @@ def test_segment_writes_labels_for_an_image_and_a_stack(tmp_path):
     assert tifffile.imread(tmp_path / "ls.tif").shape == (2, *img.shape)
 
 
+def test_segment_no_edge_slivers_flag(tmp_path):
+    from segtopo import segment, synthetic
+
+    tissue = synthetic.voronoi_tissue((200, 240), cell_diameter=20, seed=0)
+    img = synthetic.render_membrane(tissue.labels, seed=0)
+    tifffile.imwrite(tmp_path / "img.tif", img)
+    for flag, out in (([], "on.tif"), (["--no-edge-slivers"], "off.tif")):
+        assert main(["segment", str(tmp_path / "img.tif"), "-o", str(tmp_path / out),
+                     "--cell-diameter", "20", *flag]) == 0
+    on, off = tifffile.imread(tmp_path / "on.tif"), tifffile.imread(tmp_path / "off.tif")
+    np.testing.assert_array_equal(off, segment.segment(img, cell_diameter=20, edge_slivers=False))
+    assert on.max() > off.max()  # this image has slivers at its edges
+
+
 def test_segment_wrong_dimensions_and_correction_shape(tmp_path, capsys):
     tifffile.imwrite(tmp_path / "img.tif", np.zeros((40, 50), np.uint16))
     tifffile.imwrite(tmp_path / "corr.tif", np.zeros((41, 50), np.uint8))

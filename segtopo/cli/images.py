@@ -35,6 +35,9 @@ def register(sub) -> None:
                    help="tissue mask image (non-zero = tissue); outside becomes background")
     p.add_argument("--invert", action="store_true",
                    help="membrane is dark on bright cytoplasm")
+    p.add_argument("--no-edge-slivers", action="store_true",
+                   help="leave slivers of cells mostly outside the view to the cell across "
+                   "their membrane (as annotations that draw them as outside do)")
     p.set_defaults(func=_segment)
 
     m = sub.add_parser(
@@ -82,6 +85,8 @@ def _segment(args: argparse.Namespace) -> int:
         extra["mask"] = io.read_image(args.mask) != 0
     if args.invert:
         extra["invert"] = True
+    if args.no_edge_slivers:
+        extra["edge_slivers"] = False
     frames = io.iter_frames(args.image, axes=args.axes, projection=args.projection)
     import tifffile
 
