@@ -1112,6 +1112,19 @@ def segment(
     >>> labels.dtype, labels.shape, int(labels.max())
     (dtype('int32'), (120, 150), 20)
     """
+    return _segment_image(**locals())[0]
+
+
+def _segment_image(
+    image, *, cell_diameter, pixel_size, invert, smoothing, h, merge_threshold, seeds, mask,
+    correction, min_area, edge_fragments, edge_slivers, watershed_line, resolve_vertices,
+):
+    """:func:`segment` (same arguments, all given), returning ``(labels, ridge)``.
+
+    ``ridge`` is ``(g, r, lines)``: the fine-pass ridge map, the core radius of the fine
+    pass and the ``watershed_line`` option, which :func:`segment_stack` reuses to split
+    mitotic daughters on the same membranes.
+    """
     image = check_image(image, name="image")
     if image.dtype == bool:
         image = image.astype(np.uint8)
@@ -1174,7 +1187,7 @@ def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
     vertices=False, slivers=False,
 ):
-    """The pipeline of :func:`segment` on a validated float32 image."""
+    """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
 
     shape = f.shape
@@ -1199,7 +1212,8 @@ def _segment(
         lab = np.where(mask, lab, 0)
     # fine pass: re-draw every boundary at full resolution, on a lightly smoothed image
     g = _ridge_map(fn, diameter)
-    cores = _cores(lab, max(1, round(diameter / _FINE_REL)) + k // 2)
+    r = max(1, round(diameter / _FINE_REL)) + k // 2
+    cores = _cores(lab, r)
     lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
     paint = None
     if corr is not None and corr.any():
@@ -1221,7 +1235,15 @@ def _segment(
         lab = _add_lines(lab)
     if paint is not None:
         lab[paint] = 0
-    return _relabel_sequential(lab)
+    return _relabel_sequential(lab), (g, r, lines)
+
+
+def _segment_defaults() -> dict:
+    """The options of :func:`segment` with their defaults (its signature is the one source)."""
+    import inspect
+
+    return {k: p.default for k, p in inspect.signature(segment).parameters.items()
+            if p.kind is p.KEYWORD_ONLY}
 
 
 def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Iterator[np.ndarray]:
@@ -1304,7 +1326,11 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
             continue
         per_frame[key] = iter(val)
         kwargs.pop(key)
-    mitosis = _MitosisTracker(kwargs) if temporal else None
+    options = _segment_defaults()
+    for key in kwargs:
+        if key not in options:
+            raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")
+    mitosis = _MitosisTracker() if temporal else None
     for i, frame in enumerate(frames):
         extra = {}
         for key, it in per_frame.items():
@@ -1321,13 +1347,13 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
                 f"frame {i} has shape {frame.shape}; segment_stack needs 2D (Y, X) frames "
                 "(project Z-stacks first, e.g. segtopo.io.iter_frames)"
             )
-        lab = segment(frame, **kwargs, **extra)
+        user = {**kwargs, **extra}
+        lab, ridge = _segment_image(frame, **{**options, **user})
         if mitosis is not None:
-            user = {**kwargs, **extra}
             fixed = user.get("seeds") is not None or (
                 user.get("correction") is not None and np.any(user["correction"])
             )
-            lab = mitosis.step(lab, frame, split=not fixed)
+            lab = mitosis.step(lab, ridge, split=not fixed)
         yield lab
 
 
@@ -1382,22 +1408,24 @@ class _MitosisTracker:
     Notes of :func:`segment_stack`).
     """
 
-    def __init__(self, options: dict):
-        self.options = options
+    def __init__(self):
         self.prev = None  # labels of the previous frame
         self.prev_area = None
         self.prev_median = np.inf
         self.grew = np.zeros(0, np.int64)  # labels of the previous frame
         self.mitotic = np.zeros(0, np.int64)  # labels of the previous frame
 
-    def step(self, lab: np.ndarray, frame: np.ndarray, *, split: bool) -> np.ndarray:
-        """Labels of the next frame, after the split (when ``split``); updates the state."""
+    def step(self, lab: np.ndarray, ridge, *, split: bool) -> np.ndarray:
+        """Labels of the next frame, after the split (when ``split``); updates the state.
+
+        ``ridge`` is the frame's ``(ridge map, core radius, lines)`` from its segmentation.
+        """
         prev = self.prev if self.prev is not None and self.prev.shape == lab.shape else None
         sp = None
         divided = np.zeros(0, np.int64)
         if prev is not None and self.mitotic.size:
             sp = self._moved_prev(lab)
-            lab, divided = self._split(lab, sp, frame, split)
+            lab, divided = self._split(lab, sp, ridge, split)
         area, edge, median = _cell_areas(lab)
         big = np.flatnonzero(area >= _MITOTIC_AREA * median)
         big = big[big > 0]
@@ -1430,7 +1458,7 @@ class _MitosisTracker:
         dy, dx = estimate_drift(self.prev, lab)
         return _shift_labels(self.prev, int(round(dy)), int(round(dx)))
 
-    def _split(self, lab, sp, frame, split):
+    def _split(self, lab, sp, ridge, split):
         """Split the merges of daughters with neighbours (when ``split``).
 
         ``sp`` holds the previous labels moved onto ``lab``. Returns the labels (a copy if
@@ -1445,7 +1473,7 @@ class _MitosisTracker:
         out = lab
         box_c = None
         done, divided = set(), []
-        ridge = None
+        g, r, lines = ridge
         for b in self.mitotic.tolist() if split else []:
             if seen[b] == 0:
                 continue
@@ -1457,8 +1485,6 @@ class _MitosisTracker:
                     continue
                 if box_c is None:
                     box_c = ndi.find_objects(lab)  # a split stays inside its cell's box
-                    ridge = self._ridge(frame)
-                g, r, lines = ridge
                 win = _pad_box(box_c[c - 1], r + 1, lab.shape)
                 cm = out[win] == c
                 held = np.bincount(sp[win][cm], minlength=top_p + 1) / np.maximum(seen, 1)
@@ -1481,21 +1507,6 @@ class _MitosisTracker:
                 done.add(c)
                 divided.append(b)
         return out, np.asarray(divided, np.int64)
-
-    def _ridge(self, frame):
-        """Fine-pass ridge map of ``frame`` with the options of the stack, core radius, lines."""
-        o = self.options
-        f = np.asarray(frame).astype(np.float32)
-        if o.get("invert", False):
-            f = -f
-        d = o.get("cell_diameter")
-        if d is None:
-            d = estimate_cell_diameter(f)
-        else:
-            d = _to_pixels(float(d), o.get("pixel_size"))
-        d = float(max(d, 3.0))
-        r = max(1, round(d / _FINE_REL)) + _coarse_factor(d) // 2
-        return _ridge_map(_flatten(f, d), d), r, bool(o.get("watershed_line", False))
 
 
 def _predecessors(lab: np.ndarray, sp: np.ndarray, cells: np.ndarray):

@@ -215,9 +215,8 @@ def test_model_only_scene_needs_no_images(tmp_path):
     assert np.allclose(sums, 1.0)
     assert not (tmp_path / "out" / "summary" / "cedh.csv").exists()
     assert (tmp_path / "out" / "report.html").is_file()
-    if runners._optional_module("segtopo.figures.models") is not None:
-        assert (tmp_path / "out" / "summary" / "models.png").is_file()
-        assert "model steady states" in (tmp_path / "out" / "report.html").read_text()
+    assert (tmp_path / "out" / "summary" / "models.png").is_file()
+    assert "model steady states" in (tmp_path / "out" / "report.html").read_text()
 
 
 # ------------------------------------------------------------------ running, caching
@@ -369,7 +368,7 @@ def test_workers_and_scheduler_together_are_contradictory(tmp_path, small_scene)
 def test_stacks_are_streamed_frame_by_frame(tmp_path, monkeypatch):
     """The segment and topology stages hold one frame at a time, whatever the length."""
     live, peak = [0], [0]
-    real = segment.segment
+    real = segment._segment_image  # what segment_stack runs for each frame
 
     def counting(image, **kw):
         live[0] += 1
@@ -387,7 +386,7 @@ def test_stacks_are_streamed_frame_by_frame(tmp_path, monkeypatch):
             frames_read.append(i)
             yield f
 
-    monkeypatch.setattr(segment, "segment", counting)
+    monkeypatch.setattr(segment, "_segment_image", counting)
     monkeypatch.setattr(runners, "_iter_raw_frames", tracking_iter)
     D.raw_timelapse(tmp_path / "long.tif", seed=5, n_frames=6)
     p = _scene(tmp_path, '[scene]\nskip = ["figures", "track"]\n[[inputs]]\npath = "long.tif"\n'

@@ -389,6 +389,8 @@ def test_segment_stack_streams_frames_like_segment(tissue):
     rest = list(it)
     assert len(rest) == 2
     assert np.array_equal(rest[1], segment(frames[2], cell_diameter=25))
+    with pytest.raises(TypeError, match="cell_diametre"):
+        next(segment_stack(gen(), cell_diametre=25))  # options are segment's
 
 
 def test_segment_stack_takes_one_correction_per_frame(tissue):

@@ -62,9 +62,15 @@ def _movie(**kw):
 
 def _given_labels(monkeypatch, frames):
     """Make segment_stack's per-frame segmentation return ``frames`` (to test the
-    temporal step on known labels)."""
+    temporal step on known labels); the ridge map still comes from the image."""
     it = iter(frames)
-    monkeypatch.setattr(S, "segment", lambda image, **kw: next(it).copy())
+    real = S._segment_image
+
+    def given(image, **kw):
+        _, ridge = real(image, **kw)
+        return next(it).copy(), ridge
+
+    monkeypatch.setattr(S, "_segment_image", given)
 
 
 def _same_cell(lab, a, b):

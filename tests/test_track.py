@@ -389,8 +389,8 @@ def test_wing_disc_timelapse_has_few_divisions(shared_data):
     # the image edge (whose visible part changes as the tissue drifts) add more, flagged
     # mother_is_border and left out of sigma_n
     interior = res.divisions[~res.divisions["mother_is_border"]]
-    assert len(interior) <= 5
-    assert len(res.divisions) <= 25
+    assert len(interior) <= 5  # 4 observed: the visible division and 3 unverified
+    assert len(res.divisions) <= 22  # 20 observed, 16 of border mothers
 
 
 @pytest.mark.realdata

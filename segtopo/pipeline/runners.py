@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import importlib
 import json
 import os
 import threading
@@ -239,15 +238,6 @@ def _first_raw_frame(stack: Stack, k: int):
     return None
 
 
-def _optional_module(name: str):
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name and name.startswith(exc.name):
-            return None
-        raise
-
-
 def _for_plot(cedh: pd.DataFrame) -> pd.DataFrame:
     """A CEDH table whose intervals contain the fraction exactly (rounding at 0 and 1)."""
     f = cedh[C.FRACTION]
@@ -276,15 +266,16 @@ def _run_figures(stack: Stack, folder: Path, kw: dict) -> list[str]:
 
 def _tracking_figures(folder: Path, dpi: int) -> list[str]:
     """Draw sigma_n and a_n figures from the tables in ``folder``; return the files written."""
-    FT = _optional_module("segtopo.figures.tracking")
+    from segtopo.figures import tracking as FT
+
     out = []
-    if FT is not None and (folder / "sigma.csv").is_file() and hasattr(FT, "plot_sigma"):
+    if (folder / "sigma.csv").is_file():
         with open(folder / "sigma_fit.json") as fh:
             fit = json.load(fh)
         save_figure(folder / "sigma.png", FT.plot_sigma(pd.read_csv(folder / "sigma.csv"),
                                                         fit), dpi=dpi)
         out.append("sigma.png")
-    if FT is not None and (folder / "a_n.csv").is_file() and hasattr(FT, "plot_a_n"):
+    if (folder / "a_n.csv").is_file():
         save_figure(folder / "a_n.png", FT.plot_a_n(pd.read_csv(folder / "a_n.csv")), dpi=dpi)
         out.append("a_n.png")
     return out

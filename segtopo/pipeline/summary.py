@@ -20,7 +20,6 @@ from segtopo.pipeline.plan import Plan
 from segtopo.pipeline.runners import (
     _for_plot,
     _json_clean,
-    _optional_module,
     _read_cells,
     _tracking_figures,
 )
@@ -182,16 +181,15 @@ def _run_models(outdir: Path, plan: Plan) -> list[str]:
 
 def _run_simulation(folder: Path, spec: dict, dpi: int) -> list[str]:
     """Run one vertex simulation into ``folder`` (the files of ``segtopo simulate``)."""
+    from segtopo.figures import vertex as FV
     from segtopo.vertex import experiments as VX
     from segtopo.vertex import tables as VT
 
     res = VX.run_experiment(spec["experiment"], params=dict(spec["params"]) or None,
                             **spec["options"])
     tables = VT.write_outputs(res, folder, pixel_size=spec["pixel_size"], frames=spec["frames"])
-    fig_mod = _optional_module("segtopo.figures.vertex")
-    if fig_mod is not None and hasattr(fig_mod, "plot_simulation"):
-        save_figure(folder / "summary.png", fig_mod.plot_simulation(
-            tables, title=f"vertex model: {spec['name']}"), dpi=dpi)
+    save_figure(folder / "summary.png", FV.plot_simulation(
+        tables, title=f"vertex model: {spec['name']}"), dpi=dpi)
     return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")
                   if p.is_file() and _CACHE not in p.parts)
 
@@ -241,9 +239,9 @@ def _summary_figures(outdir: Path, plan: Plan, dpi: int) -> list[str]:
                            label=f"{plan.scene.name} pooled", models=models)
         save_figure(summary / "cedh.png", fig, dpi=dpi)
         out.append("cedh.png")
-    FM = _optional_module("segtopo.figures.models")
-    if (not (summary / "cedh.csv").is_file() and (summary / "model_states.csv").is_file()
-            and FM is not None and hasattr(FM, "plot_cedh_models")):
+    if not (summary / "cedh.csv").is_file() and (summary / "model_states.csv").is_file():
+        from segtopo.figures import models as FM
+
         st = pd.read_csv(summary / "model_states.csv")
         wide = st.pivot(index=C.N_NEIGHBORS, columns="model", values=C.FRACTION)
         wide = wide[list(dict.fromkeys(st["model"]))].reset_index()

@@ -377,8 +377,8 @@ class T1Config:
     check: str = "frame"
 
 
-def grow(n_cells: int = 1000, *, params: VertexParams | None = None, progress=False,
-         **options) -> SimulationResult:
+def grow(n_cells: int = GrowingConfig.n_cells, *, params: VertexParams | None = None,
+         progress=False, **options) -> SimulationResult:
     """Grow a tissue from one hexagonal cell until it has ``n_cells`` cells.
 
     Parameters
@@ -409,8 +409,8 @@ def grow(n_cells: int = 1000, *, params: VertexParams | None = None, progress=Fa
     return res
 
 
-def t1_tissue(n_cells: int = 100, *, params: VertexParams | None = None, progress=False,
-              **options) -> SimulationResult:
+def t1_tissue(n_cells: int = T1Config.n_cells, *, params: VertexParams | None = None,
+              progress=False, **options) -> SimulationResult:
     """Run a non-proliferating sheet of at least ``n_cells`` hexagons with tension noise.
 
     Parameters
