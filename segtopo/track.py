@@ -23,7 +23,12 @@ Divisions
 A division is one cell at t whose area is taken over at t+1 by two cells that are
 neighbours at t+1, each lying mostly (>= ``daughter_inside``) inside the mother, each
 holding at least ``min_daughter_fraction`` of the mother's area, and together covering at
-least ``division_coverage`` of it. At the image edge a daughter may show only a sliver
+least ``division_coverage`` of it. Daughters wholly in view must be of comparable size:
+the smaller holds at least ``daughter_balance`` (0.4) of the larger's area (epithelial
+divisions are close to symmetric; measured on synthetic movies, every division of an
+interior mother found from the true labels has a ratio of 0.4 or more, while the false
+ones of segmented movies and of the wing disc include pieces of 0.3 of their sister). At
+the image edge a daughter may show only a sliver
 (less than ``min_daughter_fraction`` of the mother, its rest outside the view): it counts
 when it lies mostly (>= 0.5) inside the mother, its sister touches the image edge too,
 and the sister overlaps the mother with an IoU below 0.8. Otherwise the sliver is a piece
@@ -271,6 +276,7 @@ def track(
     division_gain: float = 0.04,
     daughter_inside: float = 0.25,
     min_daughter_fraction: float = 0.15,
+    daughter_balance: float = 0.4,
     persistence: int = 2,
     pixel_size: float | None = None,
     on_frame: Callable[[int, np.ndarray], None] | None = None,
@@ -307,6 +313,9 @@ def track(
         Fraction of each daughter's area that must lie inside the mother.
     min_daughter_fraction : float
         Fraction of the mother's area each daughter must cover.
+    daughter_balance : float
+        When both daughters are wholly in view (neither touches the image edge or the
+        outside), the smaller must be at least this fraction of the larger (0 disables it).
     persistence : int
         Frames a neighbour change must persist to count as a T1 event (see :func:`find_t1`).
     pixel_size : float, optional
@@ -353,6 +362,8 @@ def track(
                     ("min_daughter_fraction", min_daughter_fraction), ("min_iou", min_iou)):
         if not 0 < float(v) <= 1:
             raise InputError(f"{name} must be in (0, 1], got {v!r}")
+    if not 0 <= float(daughter_balance) <= 1:
+        raise InputError(f"daughter_balance must be in [0, 1], got {daughter_balance!r}")
     persistence = _check_persistence(persistence)
 
     frames = _as_frames(label_frames)
@@ -455,7 +466,8 @@ def track(
         if new_mask.any():
             divs = _find_divisions(prev, cur, ia, ib, inter, np.maximum(seen, 1), match_prev,
                                    new_mask, division_coverage, daughter_inside,
-                                   min_daughter_fraction, division_gain, division_iou)
+                                   min_daughter_fraction, division_gain, division_iou,
+                                   daughter_balance)
             for m, da, db, cov in divs:
                 for d in (da, db):
                     cur.track[d] = next_id
@@ -564,7 +576,7 @@ def _gap_links(prev2, cur, new_mask, shift2, min_iou):
 
 
 def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, coverage, inside,
-                    min_fraction, min_gain, min_score):
+                    min_fraction, min_gain, min_score, balance=0.0):
     """Divisions t -> t+1 among the new cells of t+1; returns (m, da, db, coverage) tuples.
 
     Candidates are (mother m, new cell b) overlaps where b holds >= ``min_fraction`` of m
@@ -620,6 +632,10 @@ def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, c
             cov = frac_m[ka] + frac_m[kb]
             if cov < coverage:
                 continue
+            if not (border_cur[a] or border_cur[b]) and (
+                min(cur.area[a], cur.area[b]) < balance * max(cur.area[a], cur.area[b])
+            ):
+                continue  # daughters in view are of comparable size
             if min(frac_m[ka], frac_m[kb]) < min_fraction and (
                 not (border_cur[a] and border_cur[b])
                 or max(inter[ka] / (area_prev[m] + cur.area[a] - inter[ka]),

@@ -66,6 +66,23 @@ def test_division_f1_from_noisy_images_on_the_hardest_benchmark_seeds(tmp_path):
     assert 2 * tp / (2 * tp + fp + fn) >= 0.85
 
 
+def _grid_split(cut):
+    """A 5 x 5 grid of 20-px cells; in the second frame the centre cell is cut at ``cut`` px."""
+    a = (np.arange(100)[:, None] // 20 * 5 + np.arange(100)[None, :] // 20 + 1).astype(np.int32)
+    b = a.copy()
+    b[40:60, 40 + cut : 60] = 26
+    return a, b
+
+
+def test_daughters_wholly_in_view_must_be_of_comparable_size():
+    for cut, divides in ((8, True), (5, False)):  # daughters 8:12 (0.67) and 5:15 (0.33)
+        d = track(list(_grid_split(cut)), drift=False).divisions
+        assert len(d) == int(divides), cut
+    assert len(track(list(_grid_split(5)), drift=False, daughter_balance=0).divisions) == 1
+    with pytest.raises(InputError, match="daughter_balance must be in"):
+        track(list(_grid_split(5)), daughter_balance=1.5)
+
+
 def test_daughters_get_new_ids_whose_parent_is_the_mother():
     a, b = _split_left_right()
     res = track([a, b], drift=False)
