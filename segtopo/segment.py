@@ -48,7 +48,7 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    cell. Measured on synthetic tissues (``D = 20``, default noise): 17 of 20 true slivers
    2-4 px deep get their own cell (5 of 20 without this step), 20 of 21 slivers made are
    true cells; qualifying interior cells with their exact class 94.0 % -> 94.3 %; division
-   F1 of tracking from noisy synthetic movies 0.833 -> 0.883, because a cell no longer
+   F1 of tracking from noisy synthetic movies 0.833 -> 0.884, because a cell no longer
    covers a true sliver too (the CTC measures then map it to two true cells). On the
    embryo frames, where the annotator drew those slivers as outside, F1 0.947 / 0.945 ->
    0.939 / 0.940 and CEDH L1 0.047 / 0.044 -> 0.054 / 0.037. Off with
