@@ -515,8 +515,6 @@ def _split_edge_slivers(lab: np.ndarray, g: np.ndarray, diameter: float, keep=No
     for view in (lambda a: a, lambda a: a[::-1], lambda a: a.T, lambda a: a.T[::-1]):
         strip = view(out)[:depth]
         top = int(out.max())
-        if len(area) < top + 1:
-            area = np.bincount(out.ravel(), minlength=top + 1)
         new = _slivers_in_strip(np.ascontiguousarray(strip), view(g)[:depth], w, top, area,
                                 keep)
         if new is not None:
@@ -530,7 +528,6 @@ def _slivers_in_strip(lab, g, w, top, area, keep):
 
     Returns the new strip labels (slivers numbered from ``top + 1``), or None if no sliver.
     """
-    from skimage.measure import label as connected
     from skimage.segmentation import watershed
 
     la, lb, ia, ib = _contact_pairs(lab)
@@ -559,12 +556,11 @@ def _slivers_in_strip(lab, g, w, top, area, keep):
     flood = np.where(near & (own == lab), flood, lab)
     # each 4-connected piece flooded from sliver seeds is a candidate (a cell can meet the
     # edge twice), numbered top + 1, top + 2, ... in raster order
-    pieces = connected(np.where(flood > top, flood, 0), background=0, connectivity=1)
-    n = int(pieces.max())
+    pieces, parent = _pieces(np.where(flood > top, flood, 0))
+    n = len(parent) - 1
     if n == 0:
         return None
-    parent = np.zeros(n + 1, np.int64)
-    parent[pieces.ravel()] = flood.ravel() - top
+    parent[1:] -= top
     cand = np.where(pieces > 0, pieces + top, lab)
     pa, pb, qa, qb = _contact_pairs(cand)
     lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
@@ -583,14 +579,14 @@ def _slivers_in_strip(lab, g, w, top, area, keep):
     ok &= (size >= w) & (size * 2 <= area[parent] - size)
     ok[0] = False
     # a cell that its slivers would cut in two (in the strip) keeps them
-    before = _n_pieces(lab, connected)
+    before = _n_pieces(lab)
     for _ in range(2):
         if not ok.any():
             return None
         lut = np.concatenate([np.arange(top + 1), np.where(ok[1:], 0, parent[1:])])
         lut[top + 1 :][ok[1:]] = top + np.arange(1, int(ok.sum()) + 1)
         res = lut[cand].astype(np.int32)
-        after = _n_pieces(res, connected)
+        after = _n_pieces(res)
         cut = after[: len(before)] > before
         if not cut.any():
             return res
@@ -598,11 +594,19 @@ def _slivers_in_strip(lab, g, w, top, area, keep):
     return None
 
 
-def _n_pieces(lab, connected) -> np.ndarray:
-    """Number of 4-connected pieces of every label (index = label)."""
+def _pieces(lab: np.ndarray):
+    """4-connected pieces of every label: piece image (0 = background), label of each piece."""
+    from skimage.measure import label as connected
+
     pieces = connected(lab, background=0, connectivity=1)
     owner = np.zeros(int(pieces.max()) + 1, np.int64)
     owner[pieces.ravel()] = lab.ravel()
+    return pieces, owner
+
+
+def _n_pieces(lab: np.ndarray) -> np.ndarray:
+    """Number of 4-connected pieces of every label (index = label)."""
+    _, owner = _pieces(lab)
     return np.bincount(owner[1:], minlength=int(lab.max()) + 1)
 
 
@@ -654,11 +658,7 @@ def _add_lines(lab: np.ndarray) -> np.ndarray:
     out[ys + hd[ys, xs], xs] = 0
     # a line can cut a thin strip (an edge sliver's 1-px tail) off its cell: the cell keeps
     # its largest 4-connected piece, the cut-off pixels become membrane
-    from skimage.measure import label as connected
-
-    pieces = connected(out, background=0, connectivity=1)
-    owner = np.zeros(int(pieces.max()) + 1, np.int64)
-    owner[pieces.ravel()] = out.ravel()
+    pieces, owner = _pieces(out)
     if len(np.unique(owner[1:])) == len(owner) - 1:
         return out
     size = np.bincount(pieces.ravel(), minlength=len(owner))

@@ -7,7 +7,7 @@ import pytest
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def shared_data() -> Path:
     """Path of ``../shared/data``; the test is skipped when it is not there."""
     if not SHARED_DATA.is_dir():

@@ -388,8 +388,9 @@ def test_bad_stack_shape_and_options_are_errors():
                 pd.DataFrame({"frame": []}))
 
 
-@pytest.mark.realdata
-def test_wing_disc_timelapse_has_few_divisions(shared_data):
+@pytest.fixture(scope="module")
+def wing_disc(shared_data):
+    """The projected wing-disc movie and its tracking from ``segment_stack`` (temporal)."""
     tifffile = pytest.importorskip("tifffile")
     from segtopo.segment import segment_stack
 
@@ -397,7 +398,12 @@ def test_wing_disc_timelapse_has_few_divisions(shared_data):
     if not path.is_file():
         pytest.skip(f"{path} is absent")
     img = tifffile.imread(path)
-    res = track(segment_stack(img))
+    return img, track(segment_stack(img))
+
+
+@pytest.mark.realdata
+def test_wing_disc_timelapse_has_few_divisions(wing_disc):
+    _, res = wing_disc
     assert res.tracks["frame"].nunique() == 11
     links = res.drift["links"].to_numpy()
     cells = res.tracks.groupby("frame").size().to_numpy()[:-1]
@@ -406,22 +412,18 @@ def test_wing_disc_timelapse_has_few_divisions(shared_data):
     # the image edge (whose visible part changes as the tissue drifts) add more, flagged
     # mother_is_border and left out of sigma_n
     interior = res.divisions[~res.divisions["mother_is_border"]]
-    assert len(interior) <= 5  # 4 observed: the visible division and 3 unverified
-    assert len(res.divisions) <= 22  # 20 observed, 16 of border mothers
+    assert len(interior) <= 5  # 2 observed: the visible division and 1 unverified
+    assert len(res.divisions) <= 22  # 18 observed, 16 of border mothers
 
 
 @pytest.mark.realdata
-def test_wing_disc_visible_division_is_found(shared_data):
+def test_wing_disc_visible_division_is_found(wing_disc):
     # the upper daughter has no visible membrane towards its neighbour in frame 9; the
     # temporal step of segment_stack splits it back because its mother was seen rounded
-    tifffile = pytest.importorskip("tifffile")
     from segtopo.segment import segment_stack
 
-    path = Path(shared_data) / "wing_disc_16bit_timelapse" / "derived_ProjIm_TYX.tif"
-    if not path.is_file():
-        pytest.skip(f"{path} is absent")
-    img = tifffile.imread(path)
-    d = track(segment_stack(img)).divisions
+    img, res = wing_disc
+    d = res.divisions
     near = d[d["frame"].between(7, 9) & (np.hypot(d["y"] - 56, d["x"] - 120) < 25)]
     assert len(near) >= 1
     # frame by frame it is lost
