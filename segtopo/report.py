@@ -2,11 +2,14 @@
 
 :func:`write_report` assembles what :func:`segtopo.pipeline.run_batch` wrote (pooled
 tables and figures in ``OUTDIR/summary/``, the per-stack figures, the manifest) into
-``OUTDIR/report.html``: figures are embedded as base64 PNG, so the file can be mailed or
-opened anywhere without the folder beside it. Sections: the pooled CEDH with confidence
-intervals against the published reference and the model steady states, sigma_n with its
-exponential fit, a_n^+ / a_n^-, the model comparison table, one block per stack (overlay,
-CEDH and time-lapse figures, or its error), and the run's timings and cache hits.
+``OUTDIR/report.html``: figures are embedded (base64 PNG, and the animated GIF of a
+time-lapse), so the file can be mailed or opened anywhere without the folder beside it.
+Sections: the pooled CEDH with confidence intervals against the published reference and
+the model steady states, sigma_n with its exponential fit, a_n^+ / a_n^-, the model
+comparison (a value with its interval in one cell; infinite statistics explained), one
+block per stack (overlay, time-lapse animation with the divisions and T1 changes marked,
+CEDH and time-lapse figures, or its error), and the run's timings: seconds spent in this
+run, the cost of cached stages when they were computed, and the share of the figures.
 :func:`terminal_summary` gives the same headline numbers as text.
 """
 
@@ -18,6 +21,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from segtopo import _columns as C
@@ -31,13 +35,18 @@ max-width:1100px;color:#222;line-height:1.4;padding:0 1em}
 h1{font-size:1.6em;margin-bottom:.2em} h2{border-bottom:1px solid #ccc;padding-bottom:.2em;
 margin-top:1.6em} h3{margin-bottom:.3em}
 table{border-collapse:collapse;margin:.5em 0;font-size:.9em}
+.tw{max-width:100%;overflow-x:auto} .note{font-size:.9em;color:#444;max-width:60em}
+figure{margin:0} figcaption{font-size:.85em;color:#555;max-width:640px}
 td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right} th{background:#f2f2f2}
 td.l,th.l{text-align:left} .fail{color:#b00020;font-weight:600} .ok{color:#1b7e1b}
 .figs{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
-.figs img{max-width:100%;border:1px solid #ddd} .muted{color:#777;font-size:.9em}
+.figs img{max-width:100%;height:auto;border:1px solid #ddd} .muted{color:#777;font-size:.9em}
 .stack{border:1px solid #ddd;border-radius:6px;padding:.5em 1em;margin:1em 0}
 code{background:#f5f5f5;padding:0 .2em}
 """
+
+
+_MIME = {".png": "image/png", ".gif": "image/gif"}
 
 
 def _img(path: Path, alt: str, width: int | None = None) -> str:
@@ -45,34 +54,126 @@ def _img(path: Path, alt: str, width: int | None = None) -> str:
         return ""
     data = base64.b64encode(path.read_bytes()).decode("ascii")
     w = f' style="max-width:{width}px"' if width else ""
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"{w}>'
+    mime = _MIME.get(path.suffix.lower(), "image/png")
+    return f'<img alt="{html.escape(alt)}" src="data:{mime};base64,{data}"{w}>'
 
 
-def _fmt(v) -> str:
-    if isinstance(v, bool):
+def _fmt(v, digits: int = 3) -> str:
+    """A table cell: 3 significant digits, "∞" for infinities, "0" for -0, "–" for NaN."""
+    if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
-    if isinstance(v, float):
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
         if math.isnan(v):
-            return "-"
-        return f"{v:.4g}"
+            return "–"
+        if math.isinf(v):
+            return "∞" if v > 0 else "−∞"
+        if v == 0:
+            return "0"
+        return f"{v:.{digits}g}"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
     return html.escape(str(v))
 
 
-def _table(df: pd.DataFrame, *, max_rows: int = 60) -> str:
+def _ci(v, lo, hi) -> str:
+    """``value [low, high]`` in one cell."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    return f"{_fmt(v)} <span class=\"muted\">[{_fmt(lo)}, {_fmt(hi)}]</span>"
+
+
+def _is_text(s: pd.Series) -> bool:
+    return s.dtype == object or pd.api.types.is_string_dtype(s)
+
+
+def _table(df: pd.DataFrame, *, max_rows: int = 60, html_cols: tuple = ()) -> str:
+    """An HTML table that scrolls sideways rather than overflowing the page.
+
+    Columns in ``html_cols`` hold ready-made HTML (values with their intervals).
+    """
     if df is None or not len(df):
         return '<p class="muted">(empty)</p>'
-    head = "".join(
-        f'<th class="{"l" if df[c].dtype == object else ""}">{html.escape(str(c))}</th>'
-        for c in df.columns)
+    left = {c: _is_text(df[c]) and c not in html_cols for c in df.columns}
+    head = "".join(f'<th class="{"l" if left[c] else ""}">{html.escape(str(c))}</th>'
+                   for c in df.columns)
     rows = []
     for _, r in df.head(max_rows).iterrows():
         cells = "".join(
-            f'<td class="{"l" if df[c].dtype == object else ""}">{_fmt(r[c])}</td>'
-            for c in df.columns)
+            f'<td class="{"l" if left[c] else ""}">'
+            f"{r[c] if c in html_cols else _fmt(r[c])}</td>" for c in df.columns)
         rows.append(f"<tr>{cells}</tr>")
     more = (f'<p class="muted">... {len(df) - max_rows} more rows in the CSV</p>'
             if len(df) > max_rows else "")
-    return f"<table><tr>{head}</tr>{''.join(rows)}</table>{more}"
+    return f'<div class="tw"><table><tr>{head}</tr>{"".join(rows)}</table></div>{more}'
+
+
+def _class_table(t: pd.DataFrame, *, rate: bool = False) -> pd.DataFrame:
+    """CEDH / sigma_n rows as one value-with-interval column per quantity."""
+    out = pd.DataFrame({"n": t[C.N_NEIGHBORS].astype(int)})
+    for col in (C.CELLS, C.COUNT, C.DIVISIONS):
+        if col in t.columns and not (col == C.CELLS and C.COUNT in t.columns):
+            out[col] = t[col].astype(int)
+    out["fraction [95 % CI]"] = [_ci(v, lo, hi) for v, lo, hi in
+                                 zip(t[C.FRACTION], t[C.CI_LOW], t[C.CI_HIGH], strict=True)]
+    if rate and "rate_per_hour" in t.columns:
+        out["per hour [95 % CI]"] = [_ci(v, lo, hi) for v, lo, hi in zip(
+            t["rate_per_hour"], t["rate_ci_low"], t["rate_ci_high"], strict=True)]
+    return out
+
+
+def _a_n_table(t: pd.DataFrame) -> pd.DataFrame:
+    out = pd.DataFrame({"n": t[C.N_NEIGHBORS].astype(int), "cells": t[C.CELLS].astype(int),
+                        "gains": t[C.GAINS].astype(int), "losses": t[C.LOSSES].astype(int)})
+    for col, name in ((C.A_PLUS, "a_n+ [95 % CI]"), (C.A_MINUS, "a_n− [95 % CI]")):
+        out[name] = [_ci(v, lo, hi) for v, lo, hi in zip(
+            t[col], t[f"{col}_ci_low"], t[f"{col}_ci_high"], strict=True)]
+    return out
+
+
+def _wide_by_class(t: pd.DataFrame, index: str) -> pd.DataFrame:
+    wide = t.pivot(index=index, columns=C.N_NEIGHBORS, values=C.FRACTION)
+    wide = wide[sorted(wide.columns)]
+    wide.columns = [f"n = {int(c)}" for c in wide.columns]
+    wide.columns.name = None
+    return wide
+
+
+def _impossible_classes(states: pd.DataFrame | None, cedh: pd.DataFrame | None) -> dict:
+    """Model -> classes it gives probability 0 although the data has cells there."""
+    if states is None or cedh is None:
+        return {}
+    seen = set(cedh.loc[cedh[C.COUNT] > 0, C.N_NEIGHBORS].astype(int))
+    zero = states[(states[C.FRACTION] <= 0) & states[C.N_NEIGHBORS].isin(seen)]
+    return {m: sorted(g[C.N_NEIGHBORS].astype(int)) for m, g in zero.groupby("model")}
+
+
+def _models_table(models: pd.DataFrame) -> pd.DataFrame:
+    out = pd.DataFrame({"model": models["model"]})
+    if "value" in models.columns:
+        out["fitted parameter [95 % CI]"] = [
+            f"{html.escape(str(p))} = {_ci(v, lo, hi)}" if isinstance(p, str) and p else "–"
+            for p, v, lo, hi in zip(models["parameter"], models["value"], models["ci_low"],
+                                    models["ci_high"], strict=True)]
+    for col, name in (("l1", "L1"), ("kl", "KL"), ("chi2", "χ²"), ("dof", "dof"),
+                      ("chi2_pvalue", "p (χ²)"), ("g", "G"), ("g_pvalue", "p (G)")):
+        if col in models.columns:
+            out[name] = models[col]
+    return out
+
+
+def _comparison_table(comp: pd.DataFrame) -> pd.DataFrame:
+    """Per class: the observed fraction, then each model's probability (Pearson residual)."""
+    out = pd.DataFrame({"n": comp[C.N_NEIGHBORS].astype(int),
+                        "cells": comp[C.COUNT].astype(int),
+                        "observed [95 % CI]": [_ci(v, lo, hi) for v, lo, hi in zip(
+                            comp[C.FRACTION], comp[C.CI_LOW], comp[C.CI_HIGH], strict=True)]})
+    for col in comp.columns:
+        if f"{col}_residual" in comp.columns:
+            out[html.escape(col)] = [f"{_fmt(p)} <span class=\"muted\">({_fmt(r, 2)})</span>"
+                                     for p, r in zip(comp[col], comp[f"{col}_residual"],
+                                                     strict=True)]
+    return out
 
 
 def _read_csv(path: Path):
@@ -127,6 +228,39 @@ def _timings(manifest: dict) -> pd.DataFrame:
                                        "computed_seconds"])
 
 
+def _timing_table(t: pd.DataFrame) -> pd.DataFrame:
+    """Per stage: runs, cache hits, seconds this run and, for cached ones, when computed."""
+    rows = []
+    for stage, g in t.groupby("stage", sort=False):
+        hits = int(g["cached"].sum())
+        runs = int((~g["cached"]).sum())
+        now = float(g.loc[~g["cached"], "seconds"].sum())
+        then = float(g.loc[g["cached"], "computed_seconds"].sum())
+        if runs and hits:
+            shown = f"{now:.3g} s + {hits} cached ({then:.3g} s when computed)"
+        elif hits:
+            shown = f"cached ({then:.3g} s when computed)"
+        else:
+            shown = f"{now:.3g} s"
+        rows.append({"stage": stage, "computed": runs, "cached": hits, "time": shown})
+    return pd.DataFrame(rows)
+
+
+def _figure_share(manifest: dict) -> str:
+    """``figures X s of Y s (Z %)``: the figure stages' share of the run's wall time."""
+    t = _timings(manifest)
+    total = float(manifest.get("seconds") or 0.0)
+    figs = t[(t["stage"] == "figures") & ~t["cached"]]["seconds"].sum() if len(t) else 0.0
+    cached = t[(t["stage"] == "figures") & t["cached"]] if len(t) else t
+    text = f"figures {figs:.2f} s of the run's {total:.2f} s"
+    if total > 0:
+        text += f" ({100 * figs / total:.0f} %)"
+    if len(cached):
+        text += (f"; {len(cached)} figure stage(s) cached "
+                 f"({cached['computed_seconds'].sum():.2f} s when computed)")
+    return text
+
+
 def render_report(outdir, manifest: dict) -> str:
     """Return the HTML text of the report of the batch in ``outdir``.
 
@@ -170,50 +304,79 @@ def render_report(outdir, manifest: dict) -> str:
     if cedh is not None:
         n_cells = int(cedh["cells"].iloc[0]) if "cells" in cedh.columns and len(cedh) else 0
         parts.append(f"<h2>Cell-edge distribution (pooled, {n_cells} interior cells)</h2>")
-        parts.append('<p class="muted">Bars: this batch with Wilson 95 % intervals; diamonds: '
-                     "the published pooled CEDH (Gibson et al.); lines: model steady states."
-                     "</p>")
+        parts.append('<p class="muted">Bars: this batch, coloured by class, with Wilson 95 % '
+                     "intervals; diamonds: the published pooled CEDH (Gibson et al.); lines: "
+                     "model steady states. Border cells are left out.</p>")
         parts.append(f'<div class="figs">{_img(summary / "cedh.png", "pooled CEDH")}'
-                     f"{_table(cedh)}</div>")
+                     f"{_table(_class_table(cedh), html_cols=('fraction [95 % CI]',))}</div>")
         by_stack = _read_csv(summary / "cedh_by_stack.csv")
         if by_stack is not None and by_stack["stack"].nunique() > 1:
-            wide = by_stack.pivot(index="stack", columns=C.N_NEIGHBORS, values=C.FRACTION)
-            wide.columns = [f"{c} sides" for c in wide.columns]
+            wide = _wide_by_class(by_stack, "stack")
             wide.insert(0, "cells", by_stack.groupby("stack")["cells"].first())
-            parts.append("<h3>Per stack (fractions)</h3>" + _table(wide.reset_index()))
+            parts.append("<h3>Per stack (fraction of its interior cells)</h3>"
+                         + _table(wide.reset_index()))
     sigma = _read_csv(summary / "sigma.csv")
     if sigma is not None:
         fit = _read_json(summary / "sigma_fit.json") or {}
         parts.append("<h2>Division rate sigma_n</h2>")
         parts.append(f"<p>{html.escape(_fit_line(fit))}</p>")
         parts.append(f'<div class="figs">{_img(summary / "sigma.png", "sigma_n")}'
-                     f"{_table(sigma)}</div>")
+                     + _table(_class_table(sigma, rate=True),
+                              html_cols=("fraction [95 % CI]", "per hour [95 % CI]"))
+                     + "</div>")
     a_n = _read_csv(summary / "a_n.csv")
     if a_n is not None:
-        parts.append("<h2>T1 transitions: a_n<sup>+</sup>, a_n<sup>-</sup></h2>")
-        parts.append(f'<div class="figs">{_img(summary / "a_n.png", "a_n")}{_table(a_n)}</div>')
+        parts.append("<h2>T1 transitions: a_n<sup>+</sup>, a_n<sup>−</sup></h2>")
+        parts.append('<p class="muted">Edges gained (+) and lost (−) by T1 changes per cell '
+                     "and frame interval, exact Poisson 95 % intervals.</p>")
+        parts.append(f'<div class="figs">{_img(summary / "a_n.png", "a_n")}'
+                     + _table(_a_n_table(a_n), html_cols=("a_n+ [95 % CI]", "a_n− [95 % CI]"))
+                     + "</div>")
     models = _read_csv(summary / "models.csv")
     if models is not None:
         parts.append("<h2>Models</h2>")
         test = _read_json(summary / "lambda_test.json")
         if test:
             parts.append(f"<p><b>{html.escape(_lambda_line(test))}</b></p>")
-        parts.append(_img(summary / "models.png", "model steady states"))
+        parts.append(_img(summary / "models.png", "model steady states", 760))
+        states = _read_csv(summary / "model_states.csv")
+        impossible = _impossible_classes(states, cedh)
         title = "Fit to the pooled CEDH" if "l1" in models.columns else "Models run"
-        parts.append(f"<h3>{title}</h3>" + _table(models))
+        cells_note = (f" ({int(models['cells_in_classes'].iloc[0])} cells in the classes "
+                      "compared)" if "cells_in_classes" in models.columns else "")
+        parts.append(f"<h3>{title}{cells_note}</h3>")
+        parts.append('<p class="muted">L1: sum of absolute differences of the fractions; KL: '
+                     "Kullback-Leibler divergence of the model from the data; χ² and G: "
+                     "goodness-of-fit statistics with their p-values (small p: the model is "
+                     "rejected).</p>")
+        parts.append(_table(_models_table(models),
+                            html_cols=("fitted parameter [95 % CI]",)))
+        for name, classes in impossible.items():
+            cl = ", ".join(map(str, classes))
+            count = int(cedh.loc[cedh[C.N_NEIGHBORS].isin(classes), C.COUNT].sum())
+            parts.append(
+                f'<p class="note"><b>Why {html.escape(name)} shows ∞ and p = 0.</b> Its steady '
+                f"state gives {cl}-sided cells a probability of exactly 0, yet the data has "
+                f"{count} of them. Under that model they are impossible, so the likelihood is "
+                "0: KL, χ² and G are infinite, their p-values are 0, and the Pearson residual "
+                f"of class {cl} is −∞ (its probability is shown as 0, never −0). The model is "
+                "rejected by those cells alone; L1, which has no logarithm or division, stays "
+                "finite and is the distance to compare it by.</p>")
         comp = _read_csv(summary / "comparison.csv")
         if comp is not None:
-            parts.append("<h3>Per class (Pearson residuals)</h3>" + _table(comp))
-        states = _read_csv(summary / "model_states.csv")
+            parts.append("<h3>Per class: model probability (Pearson residual)</h3>"
+                         '<p class="muted">Residual = (observed − expected count) / '
+                         "√expected; |residual| > 2 marks a class the model misses.</p>")
+            cols = _comparison_table(comp)
+            parts.append(_table(cols, html_cols=tuple(cols.columns[2:])))
         if states is not None:
-            wide = states.pivot(index="model", columns=C.N_NEIGHBORS, values=C.FRACTION)
-            wide.columns = [f"{c} sides" for c in wide.columns]
-            parts.append("<h3>Steady states</h3>" + _table(wide.reset_index()))
+            parts.append("<h3>Steady states (fraction of cells)</h3>"
+                         + _table(_wide_by_class(states, "model").reset_index()))
     sim = _read_csv(summary / "simulation.csv")
     if sim is not None:
         parts.append("<h2>Vertex simulations</h2>" + _table(sim))
         figs = "".join(_img(outdir / "simulations" / str(n) / "summary.png", f"simulation {n}",
-                            700) for n in sim["simulation"])
+                            1060) for n in sim["simulation"])
         if figs:
             parts.append(f'<div class="figs">{figs}</div>')
 
@@ -230,8 +393,21 @@ def render_report(outdir, manifest: dict) -> str:
                      f"{html.escape(', '.join(Path(p).name for p in res.get('inputs', {})))}</p>")
         if res.get("error"):
             parts.append(f'<p class="fail">{html.escape(res["error"])}</p>')
-        figs = "".join(_img(folder / f, f"{name} {f}", 520) for f in
-                       ("overlay.png", "cedh.png", "sigma.png", "a_n.png"))
+        blocks = []
+        if (folder / "overlay.png").is_file():
+            blocks.append(f"<figure>{_img(folder / 'overlay.png', f'{name} overlay', 640)}"
+                          "<figcaption>Cells coloured by their number of neighbours, outlined; "
+                          "border cells dimmed (left out of the statistics).</figcaption>"
+                          "</figure>")
+        if (folder / "timelapse.gif").is_file():
+            blocks.append(f"<figure>{_img(folder / 'timelapse.gif', f'{name} time-lapse', 640)}"
+                          "<figcaption>Every frame in turn: magenta rings mark divisions "
+                          "(on the mother, in the first frame of its daughters); yellow / "
+                          "orange lines join the two cells of a T1 change that gained / lost "
+                          "their contact.</figcaption></figure>")
+        blocks += [_img(folder / f, f"{name} {f}") for f in
+                   ("cedh.png", "sigma.png", "a_n.png")]
+        figs = "".join(blocks)
         if figs:
             parts.append(f'<div class="figs">{figs}</div>')
         fit = _read_json(folder / "sigma_fit.json")
@@ -242,12 +418,12 @@ def render_report(outdir, manifest: dict) -> str:
     t = _timings(manifest)
     if len(t):
         parts.append("<h2>Timings</h2>")
-        per_stage = t.groupby("stage", sort=False).agg(
-            runs=("cached", lambda s: int((~s).sum())), cache_hits=("cached", "sum"),
-            seconds=("seconds", "sum")).reset_index()
-        parts.append('<p class="muted">Seconds spent in this run (cached stages cost 0); '
-                     "the full table is in manifest.json.</p>")
-        parts.append(_table(per_stage))
+        parts.append(f"<p>{html.escape(_figure_share(manifest))}</p>")
+        parts.append(_table(_timing_table(t)))
+        parts.append('<p class="muted">Stage times add up over the worker processes, so with '
+                     "several workers they can exceed the run's wall time. A cached stage "
+                     "costs nothing in this run; its time when it was computed is shown. "
+                     "The full table is in manifest.json.</p>")
     deps = manifest.get("dependencies", {})
     if deps:
         parts.append('<h2>Versions</h2><p class="muted">' + html.escape(
@@ -274,7 +450,8 @@ def terminal_summary(outdir, manifest: dict) -> str:
     hits = sum(1 for r in stacks.values() for s in r.get("stages", {}).values() if s["cached"])
     runs = sum(1 for r in stacks.values() for s in r.get("stages", {}).values()
                if not s["cached"])
-    lines.append(f"stages: {runs} computed, {hits} taken from the cache")
+    lines.append(f"stages: {runs} computed, {hits} taken from the cache; "
+                 f"{_figure_share(manifest)}")
     for n in failed:
         lines.append(f"FAILED {n}: {stacks.get(n, {}).get('error')}")
     cedh = _read_csv(summary / "cedh.csv")

@@ -8,30 +8,17 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from matplotlib.legend_handler import HandlerTuple
 from matplotlib.patches import Patch
 
 from segtopo import _columns as C
 from segtopo import stats
-from segtopo.figures._axes import axes_or_new
+from segtopo.figures._axes import axes_or_new, fixed_margins
+from segtopo.figures._colors import BORDER_COLOR, OTHER_COLOR, POLYGON_COLORS, class_lut
+from segtopo.figures._series import cedh_series
 
-__all__ = ["POLYGON_COLORS", "BORDER_COLOR", "polygon_color_image", "plot_polygon_overlay",
-           "plot_cedh"]
-
-POLYGON_COLORS = {
-    4: (0.12, 0.35, 0.95),  # blue
-    5: (0.10, 0.70, 0.15),  # green
-    6: (0.90, 0.10, 0.10),  # red
-    7: (0.05, 0.80, 0.85),  # cyan
-    8: (0.95, 0.85, 0.05),  # yellow
-}
-"""Polygon-class colours of the paper's Fig. 1b (4 blue, 5 green, 6 red, 7 cyan, 8 yellow)."""
-
-OTHER_COLOR = (0.6, 0.6, 0.6)
-"""Colour of every other class."""
-
-BORDER_COLOR = (0.15, 0.15, 0.15)
-"""Border cells (left out of the statistics) are drawn dark, hatched by their class colour."""
-
+__all__ = ["POLYGON_COLORS", "OTHER_COLOR", "BORDER_COLOR", "polygon_color_image",
+           "plot_polygon_overlay", "plot_cedh"]
 
 def polygon_color_image(labels, cells: pd.DataFrame, *, border_alpha: float = 0.35) -> np.ndarray:
     """Return an RGBA image colouring every cell by its polygon class.
@@ -50,22 +37,19 @@ def polygon_color_image(labels, cells: pd.DataFrame, *, border_alpha: float = 0.
         Transparent on membrane / background pixels.
     """
     labels = np.asarray(labels)
-    top = int(max(labels.max(initial=0), cells[C.LABEL].max() if len(cells) else 0))
-    lut = np.zeros((top + 1, 4))
-    lab = cells[C.LABEL].to_numpy().astype(np.int64)
-    n = cells[C.N_NEIGHBORS].to_numpy()
-    colors = np.array([POLYGON_COLORS.get(int(k), OTHER_COLOR) for k in n]).reshape(-1, 3)
-    border = cells[C.IS_BORDER].to_numpy().astype(bool)
-    rgb = np.where(border[:, None], 0.5 * colors + 0.5 * np.array(BORDER_COLOR), colors)
-    lut[lab, :3] = rgb
-    lut[lab, 3] = np.where(border, border_alpha, 1.0)
-    return lut[labels]
+    rgb, alpha = class_lut(labels, cells, border_alpha=border_alpha)
+    return np.concatenate([rgb, alpha[:, None]], axis=1)[labels]
 
 
 def plot_polygon_overlay(
-    image, labels, cells: pd.DataFrame, *, ax=None, alpha: float = 0.55, title: str | None = None
+    image, labels, cells: pd.DataFrame, *, ax=None, alpha: float = 0.55, title: str | None = None,
+    pixel_size: float | None = None,
 ):
-    """Draw cells coloured by polygon class over the image (the paper's Fig. 1b).
+    """Draw cells coloured by polygon class, outlined, over the image (the paper's Fig. 1b).
+
+    The pixels come from :func:`segtopo.figures.overlay.overlay_rgb` (the same picture as
+    the report's overlays); this function adds the legend and a scale bar in a
+    matplotlib figure, for use in your own panels.
 
     Parameters
     ----------
@@ -79,31 +63,35 @@ def plot_polygon_overlay(
     alpha : float
         Opacity of the colours over the image.
     title : str, optional
+    pixel_size : float, optional
+        Microns per pixel, for the scale bar (pixels when absent).
 
     Returns
     -------
     matplotlib.figure.Figure
     """
+    from segtopo.figures.overlay import overlay_rgb, scale_bar_length
+
     labels = np.asarray(labels)
     h, w = labels.shape
     scale = 7.0 / max(h, w)
-    fig, ax = axes_or_new(ax, (max(w * scale, 3.5) + 1.6, max(h * scale, 3.0)))
-    if image is not None:
-        img = np.asarray(image, dtype=float)
-        lo, hi = np.percentile(img, [1, 99.5])
-        ax.imshow(np.clip((img - lo) / max(hi - lo, 1e-12), 0, 1), cmap="gray",
-                  interpolation="nearest")
-    rgba = polygon_color_image(labels, cells)
-    rgba[..., 3] *= alpha if image is not None else 1.0
-    ax.imshow(rgba, interpolation="nearest")
+    fig, ax = axes_or_new(ax, (max(w * scale, 3.5) + 1.8, max(h * scale, 3.0)))
+    zoom = max(1, int(round(900 / max(h, w))))
+    ax.imshow(overlay_rgb(image, labels, cells, alpha=alpha, zoom=zoom), interpolation="nearest",
+              extent=(-0.5, w - 0.5, h - 0.5, -0.5))
     ax.set_axis_off()
     n_int = int((~cells[C.IS_BORDER].astype(bool)).sum()) if len(cells) else 0
-    ax.set_title(title or f"{len(cells)} cells, {n_int} interior", fontsize=9)
+    ax.set_title(title or f"{len(cells)} cells, {n_int} interior", fontsize=11)
+    length, text = scale_bar_length(w, pixel_size)
+    x0, y0 = 0.04 * w, 0.95 * h
+    ax.plot([x0, x0 + length], [y0, y0], color="white", lw=4, solid_capstyle="butt")
+    ax.text(x0, y0 - 0.02 * h, text, color="white", fontsize=10, va="bottom",
+            bbox={"facecolor": "black", "alpha": 0.6, "lw": 0, "pad": 2})
     handles = [Patch(color=c, label=f"{k}") for k, c in POLYGON_COLORS.items()]
     handles += [Patch(color=OTHER_COLOR, label="other"),
                 Patch(color=BORDER_COLOR, alpha=0.5, label="border")]
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
-              frameon=False, title="sides", title_fontsize=8)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=10,
+              frameon=False, title="neighbours n", title_fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -139,30 +127,38 @@ def plot_cedh(
     -------
     matplotlib.figure.Figure
     """
+    own = ax is None
     fig, ax = axes_or_new(ax, (5.0, 3.4))
-    t = cedh_table
-    if C.FRAME in t.columns:
-        t = t[t[C.FRAME] == frame]
-    n = t[C.N_NEIGHBORS].to_numpy()
-    f = t[C.FRACTION].to_numpy(float)
-    err = np.clip(np.vstack([f - t[C.CI_LOW].to_numpy(float), t[C.CI_HIGH].to_numpy(float) - f]),
-                  0, None)
-    total = int(t[C.COUNT].sum()) if C.COUNT in t.columns else None
-    ax.bar(n, f, width=0.7, color=[POLYGON_COLORS.get(int(k), OTHER_COLOR) for k in n],
-           edgecolor="black", linewidth=0.6, alpha=0.85,
-           label=f"{label} (N = {total})" if total is not None else label)
-    ax.errorbar(n, f, yerr=np.nan_to_num(err), fmt="none", ecolor="black", capsize=3, lw=1)
+    bars = cedh_series(cedh_table, frame)
+    n, f, err, total = bars["n"], bars["f"], bars["err"], bars["total"]
+    colours = [POLYGON_COLORS.get(int(k), OTHER_COLOR) for k in n]
+    ax.bar(n, f, width=0.7, color=colours, edgecolor="black", linewidth=0.6, alpha=0.85)
+    ax.errorbar(n, f, yerr=err, fmt="none", ecolor="black", capsize=3, lw=1)
+    # the bars' legend entry shows their class colours side by side
+    swatch = tuple(Patch(facecolor=c, edgecolor="black", linewidth=0.6, alpha=0.85)
+                   for c in dict.fromkeys(colours))
+    handles = [swatch]
+    names = [f"{label} (N = {total})" if total is not None else label]
     if reference is not None:
-        ax.plot(reference[C.N_NEIGHBORS], reference[C.FRACTION], "kD", ms=5, mfc="white",
-                label="published (Gibson et al.)")
+        handles += ax.plot(reference[C.N_NEIGHBORS], reference[C.FRACTION], "kD", ms=5,
+                           mfc="white")
+        names.append("published (Gibson et al.)")
     for i, (name, table) in enumerate((models or {}).items()):
         col = C.FRACTION if C.FRACTION in table.columns else "p"
-        ax.plot(table[C.N_NEIGHBORS], table[col], "-o", ms=3, lw=1.4, label=name,
-                color=f"C{i + 2}")
-    ax.set_xlabel("number of sides n")
+        handles += ax.plot(table[C.N_NEIGHBORS], table[col], "-o", ms=3, lw=1.4,
+                           color=f"C{i + 2}")
+        names.append(name)
+    ax.set_xlabel("number of neighbours n")
     ax.set_ylabel("fraction of cells")
     ax.set_xticks(n)
     ax.set_ylim(0, max(0.55, float(np.nanmax(np.append(f, 0))) * 1.2))
-    ax.legend(fontsize=8, frameon=False)
-    fig.tight_layout()
+    # the legend beside the axes (above them in a panel), never over the bars or lines
+    where = ({"loc": "upper left", "bbox_to_anchor": (1.02, 1.0)} if own else
+             {"loc": "lower left", "bbox_to_anchor": (0.0, 1.01), "ncol": 2})
+    ax.legend(handles, names, fontsize=9 if own else 8, frameon=False,
+              handler_map={tuple: HandlerTuple(ndivide=None, pad=0)}, **where)
+    if own:
+        legend_w = 0.75 + 0.068 * max(len(s) for s in names)
+        fig.set_size_inches(4.6 + legend_w, 3.4)
+        fixed_margins(fig, left=0.75, right=legend_w + 0.1)
     return fig

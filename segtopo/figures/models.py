@@ -60,7 +60,7 @@ def plot_cedh_models(comparison: pd.DataFrame, models=None, *, ax=None, title=No
         ax.plot(n, comparison[name].to_numpy(float), marker=_MARKERS[i % len(_MARKERS)],
                 lw=1.5, ms=5, label=name)
     ax.set_xticks(n)
-    ax.set_xlabel("number of sides n")
+    ax.set_xlabel("number of neighbours n")
     ax.set_ylabel("fraction of cells")
     ax.set_ylim(bottom=0)
     ax.legend(frameon=False, fontsize=8)
@@ -116,7 +116,7 @@ def plot_model_result(result, *, ax=None, title=None) -> Figure:
     if result.t is None or result.y is None:
         ax.bar(classes, np.asarray(result.p, float), width=0.7, color="tab:blue")
         ax.set_xticks(classes)
-        ax.set_xlabel("number of sides n")
+        ax.set_xlabel("number of neighbours n")
         ax.set_ylabel("steady-state fraction")
     else:
         t = np.asarray(result.t, float)

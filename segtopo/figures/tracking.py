@@ -5,11 +5,12 @@ Both functions draw from the tables of :mod:`segtopo.stats` and compute nothing 
 
 from __future__ import annotations
 
-import numpy as np
 import pandas as pd
 
 from segtopo import _columns as C
 from segtopo._validate import InputError
+from segtopo.figures._axes import fixed_margins, log_ticks_plain
+from segtopo.figures._series import a_n_series, sigma_curves
 
 __all__ = ["plot_sigma", "plot_a_n"]
 
@@ -19,7 +20,7 @@ def _figure(ax):
         return ax.figure, ax
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(4.2, 3.4))
+    fig = Figure(figsize=(4.6, 3.4))
     return fig, fig.add_subplot(1, 1, 1)
 
 
@@ -40,9 +41,12 @@ def plot_sigma(sigma: pd.DataFrame, fit: dict | None = None, *, ax=None, label: 
         :func:`segtopo.stats.sigma_table` (``n_neighbors``, ``fraction``, ``ci_low``,
         ``ci_high``, ``divisions``).
     fit : dict, optional
-        :func:`segtopo.stats.fit_sigma`; draws ``A exp(lambda n)`` and, when present, the
-        band of laws with lambda in ``lambda_ci_low`` .. ``lambda_ci_high``, pivoting about
-        the cell-weighted mean class (where the fit is best determined).
+        :func:`segtopo.stats.fit_sigma`; draws the fitted rate ``A exp(lambda n)`` as the
+        chance of dividing within a frame, ``1 - exp(-rate)`` (the same for small rates;
+        it never exceeds 1 like the plotted fractions), over the classes that had cells,
+        with its deviance in the legend and, when present, the band of laws with lambda in
+        ``lambda_ci_low`` .. ``lambda_ci_high``, pivoting about the cell-weighted mean class
+        (where the fit is best determined).
     ax : matplotlib Axes, optional
         Axes to draw in; a new figure otherwise.
     label : str
@@ -53,40 +57,29 @@ def plot_sigma(sigma: pd.DataFrame, fit: dict | None = None, *, ax=None, label: 
     matplotlib.figure.Figure
     """
     _need(sigma, [C.N_NEIGHBORS, C.FRACTION, C.CI_LOW, C.CI_HIGH], "sigma")
+    own = ax is None
     fig, ax = _figure(ax)
-    t = sigma[sigma[C.FRACTION] > 0]
-    n = t[C.N_NEIGHBORS].to_numpy(float)
-    f = t[C.FRACTION].to_numpy(float)
-    lo = np.maximum(f - t[C.CI_LOW].to_numpy(float), 0)
-    hi = np.maximum(t[C.CI_HIGH].to_numpy(float) - f, 0)
+    cur = sigma_curves(sigma, fit)
+    n, f, lo, hi = cur["points"]
     ax.errorbar(n, f, yerr=[lo, hi], fmt="o", color="C0", capsize=3, label=label)
-    zero = sigma[(sigma[C.FRACTION] == 0) & (sigma[C.CI_HIGH] > 0)]
-    if len(zero):
-        ax.plot(zero[C.N_NEIGHBORS], zero[C.CI_HIGH], "v", color="C0", alpha=0.5,
-                label="no division (95 % upper bound)")
-    lam_fit = None if fit is None else fit.get("lambda")  # None: read from sigma_fit.json
-    if lam_fit is not None and np.isfinite(lam_fit):
-        span = sigma[C.N_NEIGHBORS].to_numpy(float)
-        grid = np.linspace(span.min() - 0.3, span.max() + 0.3, 100)
-        lam, a = float(fit["lambda"]), float(fit["A"])
-        ax.plot(grid, a * np.exp(lam * grid), "-", color="C3",
-                label=f"fit: {a:.2g} exp({lam:.2f} n)")
-        lo_l, hi_l = fit.get("lambda_ci_low"), fit.get("lambda_ci_high")
-        if lo_l is not None and hi_l is not None and np.isfinite(lo_l) and np.isfinite(hi_l):
-            w = sigma[C.CELLS].to_numpy(float) if C.CELLS in sigma else np.ones(len(sigma))
-            n0 = float(np.sum(w * span) / np.sum(w)) if np.sum(w) > 0 else float(span.mean())
-            s0 = a * np.exp(lam * n0)
-            ax.fill_between(grid, s0 * np.exp(lo_l * (grid - n0)), s0 * np.exp(hi_l * (grid - n0)),
-                            color="C3", alpha=0.15, lw=0, label="95 % CI of lambda")
+    if len(cur["zero"][0]):
+        ax.plot(*cur["zero"], "v", color="C0", alpha=0.5, label="no division (95 % upper bound)")
+    if cur["law"] is not None:
+        grid, y, text = cur["law"]
+        ax.plot(grid, y, "-", color="C3", label=text)
+    if cur["band"] is not None:
+        ax.fill_between(*cur["band"], color="C3", alpha=0.15, lw=0, label="95 % CI of lambda")
     ax.set_yscale("log")
+    log_ticks_plain(ax)
     ax.set_xlabel("number of neighbours n")
-    ax.set_ylabel(r"$\sigma_n$ (divisions per cell per frame)")
+    ax.set_ylabel("σₙ (divisions per cell per frame)")
     ax.set_xticks(sigma[C.N_NEIGHBORS].to_numpy())
-    if len(t) or len(zero):
-        ax.legend(fontsize=7, frameon=False)
+    if len(n) or len(cur["zero"][0]):
+        ax.legend(fontsize=8, frameon=False, loc="upper left")
     else:
         ax.text(0.5, 0.5, "no divisions observed", transform=ax.transAxes, ha="center")
-    fig.tight_layout()
+    if own:
+        fixed_margins(fig, left=0.85)
     return fig
 
 
@@ -105,24 +98,19 @@ def plot_a_n(a_n: pd.DataFrame, *, ax=None):
     matplotlib.figure.Figure
     """
     _need(a_n, [C.N_NEIGHBORS, C.A_PLUS, C.A_MINUS], "a_n")
+    own = ax is None
     fig, ax = _figure(ax)
-    n = a_n[C.N_NEIGHBORS].to_numpy(float)
-    for col, colour, shift, name in ((C.A_PLUS, "C2", -0.08, r"$a_n^+$ (gain)"),
-                                     (C.A_MINUS, "C1", 0.08, r"$a_n^-$ (loss)")):
-        v = a_n[col].to_numpy(float)
-        ok = np.isfinite(v)
-        lo_c, hi_c = f"{col}_ci_low", f"{col}_ci_high"
-        if lo_c in a_n and hi_c in a_n:
-            err = [np.maximum(v - a_n[lo_c].to_numpy(float), 0)[ok],
-                   np.maximum(a_n[hi_c].to_numpy(float) - v, 0)[ok]]
-        else:
-            err = None
-        ax.errorbar(n[ok] + shift, v[ok], yerr=err, fmt="o-", color=colour, capsize=3,
-                    label=name)
+    series, top = a_n_series(a_n)
+    for (name, n, v, below, above), colour in zip(series, ("C2", "C1"), strict=True):
+        ax.errorbar(n, v, yerr=[below, above], fmt="o-", color=colour, capsize=3, label=name)
     ax.set_xlabel("number of neighbours n")
     ax.set_ylabel("edges per cell per frame")
     ax.set_xticks(a_n[C.N_NEIGHBORS].to_numpy())
-    ax.set_ylim(bottom=0)
+    if top is not None:
+        ax.set_ylim(0, top)
+    else:
+        ax.set_ylim(bottom=0)
     ax.legend(fontsize=8, frameon=False)
-    fig.tight_layout()
+    if own:
+        fixed_margins(fig, left=0.8)
     return fig

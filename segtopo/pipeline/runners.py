@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import threading
 import time
@@ -14,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from segtopo import _columns as C
-from segtopo._atomic import atomic_path, save_figure, write_csv, write_json
+from segtopo._atomic import atomic_path, write_csv, write_json
 from segtopo._validate import InputError
 from segtopo.pipeline.cache import _drop_record, _key, _sha256_file, _valid_record, _write_record
 from segtopo.pipeline.plan import Stack
@@ -246,38 +245,31 @@ def _for_plot(cedh: pd.DataFrame) -> pd.DataFrame:
 
 
 def _run_figures(stack: Stack, folder: Path, kw: dict) -> list[str]:
-    from segtopo.figures import images as FI
+    """The pixel figures of a stack (overlay, time-lapse animation), drawn with Pillow.
 
-    dpi, frame = int(kw.get("dpi", 120)), int(kw.get("frame", 0))
+    Its charts (cedh.png, sigma.png, a_n.png) are drawn by the batch's figure stage in the
+    main process (:func:`segtopo.pipeline.summary.stack_charts`), so that matplotlib is
+    imported once per run rather than once per worker.
+    """
+    from segtopo.figures import overlay as FO
+
+    frame = int(kw.get("frame", 0))
     frame = min(max(frame, 0), stack.n_frames - 1)
     labels = _read_frame(folder, frame)
     cells = _read_cells(folder)
     cells_f = cells[cells[C.FRAME] == frame]
     out = []
-    fig = FI.plot_polygon_overlay(_first_raw_frame(stack, frame), labels, cells_f,
-                                  title=f"{stack.name}, frame {frame}")
-    save_figure(folder / "overlay.png", fig, dpi=dpi)
+    FO.save_overlay(folder / "overlay.png", _first_raw_frame(stack, frame), labels, cells_f,
+                    title=f"{stack.name}, frame {frame}", pixel_size=stack.pixel_size)
     out.append("overlay.png")
-    fig = FI.plot_cedh(_for_plot(pd.read_csv(folder / "cedh.csv")), label=stack.name)
-    save_figure(folder / "cedh.png", fig, dpi=dpi)
-    out.append("cedh.png")
-    return out + _tracking_figures(folder, dpi)
-
-
-def _tracking_figures(folder: Path, dpi: int) -> list[str]:
-    """Draw sigma_n and a_n figures from the tables in ``folder``; return the files written."""
-    from segtopo.figures import tracking as FT
-
-    out = []
-    if (folder / "sigma.csv").is_file():
-        with open(folder / "sigma_fit.json") as fh:
-            fit = json.load(fh)
-        save_figure(folder / "sigma.png", FT.plot_sigma(pd.read_csv(folder / "sigma.csv"),
-                                                        fit), dpi=dpi)
-        out.append("sigma.png")
-    if (folder / "a_n.csv").is_file():
-        save_figure(folder / "a_n.png", FT.plot_a_n(pd.read_csv(folder / "a_n.csv")), dpi=dpi)
-        out.append("a_n.png")
+    if stack.n_frames >= 2 and (folder / "tracks.csv").is_file():
+        frames = ((None, lab) for lab in _labels_frames(folder))  # flat colours: no raw read
+        FO.save_timelapse_animation(
+            folder / "timelapse.gif", frames, cells, tracks=pd.read_csv(folder / "tracks.csv"),
+            divisions=pd.read_csv(folder / "divisions.csv"), t1=pd.read_csv(folder / "t1.csv"),
+            pixel_size=stack.pixel_size, frame_interval=stack.frame_interval,
+            n_frames=stack.n_frames, name=stack.name)
+        out.append("timelapse.gif")
     return out
 
 

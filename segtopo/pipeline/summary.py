@@ -17,12 +17,7 @@ from segtopo import _columns as C
 from segtopo._atomic import save_figure, write_csv, write_json
 from segtopo.pipeline.cache import _CACHE, _SUMMARY, _drop_record, _valid_record, _write_record
 from segtopo.pipeline.plan import Plan
-from segtopo.pipeline.runners import (
-    _for_plot,
-    _json_clean,
-    _read_cells,
-    _tracking_figures,
-)
+from segtopo.pipeline.runners import _for_plot, _json_clean, _read_cells
 from segtopo.pipeline.scene import _jsonable
 from segtopo.pipeline.stages import stage_available
 
@@ -222,22 +217,65 @@ def _simulation_summary(outdir: Path, specs: list[dict]) -> list[str]:
     return ["simulation.csv"]
 
 
+def _tracking_charts(folder: Path) -> list[str]:
+    """Draw sigma.png and a_n.png from the tables in ``folder``; return the files written."""
+    from segtopo.figures import raster as FR
+
+    out = []
+    if (folder / "sigma.csv").is_file():
+        with open(folder / "sigma_fit.json") as fh:
+            fit = json.load(fh)
+        FR.save_sigma_chart(folder / "sigma.png", pd.read_csv(folder / "sigma.csv"), fit)
+        out.append("sigma.png")
+    if (folder / "a_n.csv").is_file():
+        FR.save_a_n_chart(folder / "a_n.png", pd.read_csv(folder / "a_n.csv"))
+        out.append("a_n.png")
+    return out
+
+
+def stack_charts(outdir: Path, plan: Plan) -> list[str]:
+    """Draw every stack's charts (cedh.png and, for time-lapses, sigma.png, a_n.png).
+
+    Pillow charts (:mod:`segtopo.figures.raster`), drawn here after the stacks with the
+    pooled ones; stacks whose figure stage did not run (failed, or figures skipped) get
+    none. Returns the files written, relative to ``outdir``.
+    """
+    from segtopo.figures import raster as FR
+
+    out = []
+    for st in plan.stacks:
+        folder = _stack_folder(outdir, plan, st.name)
+        if "figures" not in plan.stages.get(st.name, []) or not (
+                folder / "overlay.png").is_file() or not (folder / "cedh.csv").is_file():
+            continue
+        FR.save_cedh_chart(folder / "cedh.png", _for_plot(pd.read_csv(folder / "cedh.csv")),
+                           label=st.name)
+        prefix = "" if plan.flat else f"{st.name}/"
+        out += [f"{prefix}{f}" for f in ["cedh.png", *_tracking_charts(folder)]]
+    return out
+
+
 def _summary_figures(outdir: Path, plan: Plan, dpi: int) -> list[str]:
+    """The batch's figures: pooled CEDH (with the models), sigma_n, a_n, every stack's charts.
+
+    ``dpi`` sizes the matplotlib model figure drawn when there is no pooled CEDH; the
+    charts are Pillow PNGs of a fixed size.
+    """
     summary = outdir / _SUMMARY
     out = []
     if stage_available("figures"):
         return out
-    from segtopo.figures import images as FI
+    from segtopo.figures import raster as FR
 
+    charts = [f"../{f}" for f in stack_charts(outdir, plan)]
     if (summary / "cedh.csv").is_file():
         cedh = pd.read_csv(summary / "cedh.csv")
         models = None
         if (summary / "model_states.csv").is_file():
             st = pd.read_csv(summary / "model_states.csv")
             models = {m: g for m, g in st.groupby("model", sort=False)}
-        fig = FI.plot_cedh(_for_plot(cedh.assign(**{C.FRAME: -1})),
+        FR.save_cedh_chart(summary / "cedh.png", _for_plot(cedh.assign(**{C.FRAME: -1})),
                            label=f"{plan.scene.name} pooled", models=models)
-        save_figure(summary / "cedh.png", fig, dpi=dpi)
         out.append("cedh.png")
     if not (summary / "cedh.csv").is_file() and (summary / "model_states.csv").is_file():
         from segtopo.figures import models as FM
@@ -249,7 +287,7 @@ def _summary_figures(outdir: Path, plan: Plan, dpi: int) -> list[str]:
         save_figure(summary / "models.png", FM.plot_cedh_models(
             wide, title=f"{plan.scene.name}: model steady states"), dpi=dpi)
         out.append("models.png")
-    return out + _tracking_figures(summary, dpi)
+    return out + _tracking_charts(summary) + charts
 
 
 def _run_batch_stage(outdir: Path, stage: str, key: str, func, folder: Path | None = None
