@@ -1,0 +1,280 @@
+"""Segmentation of one image, :func:`segment`.
+
+Checks the options, then runs the steps of :mod:`segtopo.segment` in order (watershed
+core, corrections, slivers, vertices, edge fragments, lines).
+
+Imports: the ground floor (``segtopo._validate``) and the step modules of
+``segtopo.segment`` (``_shared``, ``diameter``, ``watershed``, ``corrections``, ``slivers``,
+``vertices``); never ``pipeline``, ``cli`` or ``report``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from segtopo._validate import (
+    InputError,
+    check_image,
+    check_labels,
+    check_positive,
+    check_same_shape,
+)
+from segtopo.segment._shared import _blur, _relabel_sequential, _to_pixels
+from segtopo.segment.corrections import _apply_corrections, _check_correction
+from segtopo.segment.diameter import estimate_cell_diameter
+from segtopo.segment.slivers import _split_edge_slivers
+from segtopo.segment.vertices import _resolve_vertices
+from segtopo.segment.watershed import (
+    _FINE_REL,
+    _add_lines,
+    _auto_seeds,
+    _band_watershed,
+    _block_expand,
+    _block_reduce,
+    _coarse_factor,
+    _cores,
+    _drop_edge_fragments,
+    _flatten,
+    _merge_weak,
+    _restore_vanished,
+    _ridge_map,
+)
+
+_SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL
+
+
+def segment(
+    image,
+    *,
+    cell_diameter: float | None = None,
+    pixel_size: float | None = None,
+    invert: bool = False,
+    smoothing: float | None = None,
+    h: float = 0.15,
+    merge_threshold: float = 0.3,
+    seeds=None,
+    mask=None,
+    correction=None,
+    min_area: float | None = None,
+    edge_fragments: float = 0.2,
+    edge_slivers: bool = True,
+    watershed_line: bool = False,
+    resolve_vertices: bool = False,
+) -> np.ndarray:
+    """Segment a membrane image into cells with a seeded watershed.
+
+    Parameters
+    ----------
+    image : (M, N) ndarray of uint8, uint16, int or float
+        Membrane image, bright membranes on darker cells (see ``invert``).
+        Not modified; any numeric dtype works, no rescaling is needed.
+    cell_diameter : float, optional
+        Typical cell diameter, in pixels (in microns when ``pixel_size`` is
+        given). Estimated from the image when omitted
+        (:func:`estimate_cell_diameter`). All scales below derive from it.
+    pixel_size : float, optional
+        Microns per pixel. When given, ``cell_diameter`` and ``smoothing`` are
+        in microns and ``min_area`` in square microns.
+    invert : bool
+        The image has dark membranes on bright cells.
+    smoothing : float, optional
+        Gaussian sigma of the smoothing before seeding (pixels, or microns with
+        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px).
+    h : float
+        Seed depth (h-minima) in units of the local membrane contrast: minima
+        of the smoothed image less deep than ``h`` do not start a cell.
+        Larger values merge more, smaller values split more.
+    merge_threshold : float
+        Neighbouring regions are merged when their shared boundary rises above
+        their interiors by less than this fraction of the median boundary
+        contrast of the image (so it adapts to stain and smoothing). 0 disables
+        merging.
+    seeds : (M, N) ndarray of int, optional
+        User seed labels (0 = none); each positive label grows into one cell.
+        Replaces the automatic seeds; merging of weak boundaries is then off.
+        Seeds are placed on the coarse grid (``cell_diameter // 10`` px), so
+        two seeds must be at least that far apart.
+    mask : (M, N) ndarray of bool, optional
+        Tissue mask; pixels outside it (False / 0) are background 0.
+    correction : (M, N) ndarray of int, optional
+        Manual-correction mask: 0 no change, 1 paint membrane (split), 2 erase
+        membrane (merge the cells a stroke touches), 3 seed (each blob becomes
+        exactly one cell). See the package documentation.
+    min_area : float, optional
+        Regions smaller than this (pixels, or square microns with
+        ``pixel_size``) are merged into their neighbour across the weakest
+        boundary; default 10 % of the area of a disc of ``cell_diameter``.
+        Corrections are applied afterwards and are never undone.
+    edge_fragments : float
+        Cells cut by the image edge whose area is below this fraction of the
+        median cell area (and which are at least 5 px thick) become background
+        0; their neighbours then count as border cells. 0 keeps every fragment.
+    edge_slivers : bool
+        Give their own label to slivers of cells mostly outside the field of view:
+        strips 2 px to ``cell_diameter / 4`` deep between a membrane and the image edge
+        (step 6 of the package documentation). Not done with user ``seeds``, nor for
+        cells that a correction mark touches.
+    watershed_line : bool
+        False (default): cells touch directly. True: cells are separated by
+        1-pixel membrane lines of label 0.
+    resolve_vertices : bool
+        Re-decide contacts of 1-2 pixels at four-cell vertices from the sub-pixel
+        position of the four edges around them (step 8 of the package documentation):
+        the contact is removed when the image shows no edge between the two cells,
+        and the other pair of cells is made to touch when its edge is resolved.
+        Off by default (at a signal-to-noise ratio of 4 it gains 1.6 points of exact
+        polygon classes on synthetic tissues, leaves the embryo F1 unchanged but moves
+        its CEDH away from the manual one, L1 0.054 / 0.037 -> 0.063 / 0.050; about 1 s
+        per 10,000 cells).
+
+    Returns
+    -------
+    labels : (M, N) ndarray of int32
+        0 = membrane / background, cells numbered 1..n.
+
+    Raises
+    ------
+    InputError
+        Bad image, option, seed image, mask or correction mask.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> yy, xx = np.mgrid[0:120, 0:150]
+    >>> image = ((yy % 30 < 2) | (xx % 30 < 2)).astype(np.uint8) * 200
+    >>> labels = segment(image, cell_diameter=30)
+    >>> labels.dtype, labels.shape, int(labels.max())
+    (dtype('int32'), (120, 150), 20)
+    """
+    return _segment_image(**locals())[0]
+
+
+def _segment_image(
+    image, *, cell_diameter, pixel_size, invert, smoothing, h, merge_threshold, seeds, mask,
+    correction, min_area, edge_fragments, edge_slivers, watershed_line, resolve_vertices,
+):
+    """:func:`segment` (same arguments, all given), returning ``(labels, ridge)``.
+
+    ``ridge`` is ``(g, r, lines)``: the fine-pass ridge map, the core radius of the fine
+    pass and the ``watershed_line`` option, which :func:`segment_stack` reuses to split
+    mitotic daughters on the same membranes.
+    """
+    image = check_image(image, name="image")
+    if image.dtype == bool:
+        image = image.astype(np.uint8)
+    if np.issubdtype(image.dtype, np.floating) and not np.all(np.isfinite(image)):
+        raise InputError("image has NaN or infinite pixels; replace them (e.g. np.nan_to_num)")
+    if pixel_size is not None:
+        pixel_size = check_positive(pixel_size, name="pixel_size")
+    if cell_diameter is not None:
+        cell_diameter = _to_pixels(check_positive(cell_diameter, name="cell_diameter"), pixel_size)
+    if smoothing is not None:
+        smoothing = _to_pixels(
+            check_positive(smoothing, name="smoothing", allow_zero=True), pixel_size
+        )
+    if min_area is not None:
+        min_area = _to_pixels(
+            check_positive(min_area, name="min_area", allow_zero=True), pixel_size, power=2
+        )
+    h = check_positive(h, name="h", allow_zero=True)
+    merge_threshold = check_positive(merge_threshold, name="merge_threshold", allow_zero=True)
+    edge_fragments = check_positive(edge_fragments, name="edge_fragments", allow_zero=True)
+    if seeds is not None:
+        seeds = check_labels(seeds, name="seeds")
+        check_same_shape(image, seeds, name_a="image", name_b="seeds")
+    if mask is not None:
+        mask = check_image(mask, name="mask")
+        check_same_shape(image, mask, name_a="image", name_b="mask")
+        mask = mask.astype(bool)
+    corr = None if correction is None else _check_correction(correction, image.shape)
+
+    f = image.astype(np.float32)  # a copy: the input is never touched
+    if invert:
+        f = -f
+    if float(f.max()) == float(f.min()):
+        raise InputError(
+            "image is constant; there are no membranes to segment (check the channel / frame)"
+        )
+    diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
+    diameter = float(max(diameter, 3.0))
+    sigma = smoothing if smoothing is not None else max(0.7, diameter / _SMOOTH_REL)
+    if min_area is None:
+        min_area = 0.1 * np.pi * diameter**2 / 4.0
+    return _segment(
+        f,
+        diameter=diameter,
+        sigma=sigma,
+        h=h,
+        merge_threshold=merge_threshold,
+        min_area=min_area,
+        seeds=seeds,
+        mask=mask,
+        corr=corr,
+        edge_fragments=edge_fragments,
+        lines=watershed_line,
+        vertices=resolve_vertices,
+        slivers=edge_slivers and seeds is None,
+    )
+
+
+def _segment(
+    f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
+    vertices=False, slivers=False,
+):
+    """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
+    from skimage.segmentation import watershed
+
+    shape = f.shape
+    fn = _flatten(f, diameter)
+    # coarse pass: find the cells on a grid where they are 10-20 pixels across
+    k = _coarse_factor(diameter)
+    fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
+    mask_c = None if mask is None else _block_reduce(mask.view(np.uint8), k, "max") > 0
+    if seeds is not None:
+        markers = _block_reduce(_relabel_sequential(seeds), k, "max")
+    else:
+        markers = _auto_seeds(fs, h)
+    if mask_c is not None:
+        markers = np.where(mask_c, markers, 0)
+        fs = fs.copy()
+        fs[~mask_c] = float(fs.max())
+    lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
+    if seeds is None:
+        lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2)
+    lab = _block_expand(lab, k, shape)
+    if mask is not None:
+        lab = np.where(mask, lab, 0)
+    # fine pass: re-draw every boundary at full resolution, on a lightly smoothed image
+    g = _ridge_map(fn, diameter)
+    r = max(1, round(diameter / _FINE_REL)) + k // 2
+    cores = _cores(lab, r)
+    lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
+    paint = None
+    if corr is not None and corr.any():
+        # corrections act on the cells the user saw; only what they free is flooded again
+        lab, paint, erase = _apply_corrections(lab, corr)
+        g[erase] = float(g.min())
+        g[paint] = float(g.max()) + 1.0
+        lab = _band_watershed(g, lab, mask)
+    if mask is not None:
+        lab[~mask] = 0
+    if slivers:
+        keep = None if corr is None else np.unique(lab[corr != 0])
+        lab = _split_edge_slivers(lab, g, diameter, keep)
+    if vertices:
+        lab = _resolve_vertices(lab, g, diameter)
+    if edge_fragments > 0:
+        lab = _drop_edge_fragments(lab, edge_fragments)
+    if lines:
+        lab = _add_lines(lab)
+    if paint is not None:
+        lab[paint] = 0
+    return _relabel_sequential(lab), (g, r, lines)
+
+
+def _segment_defaults() -> dict:
+    """The options of :func:`segment` with their defaults (its signature is the one source)."""
+    import inspect
+
+    return {k: p.default for k, p in inspect.signature(segment).parameters.items()
+            if p.kind is p.KEYWORD_ONLY}

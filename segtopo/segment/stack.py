@@ -1,0 +1,128 @@
+"""Segmentation of a stack, streamed frame by frame, :func:`segment_stack`.
+
+With the temporal layer of :mod:`segtopo.segment.mitosis`.
+
+Imports: the ground floor (``segtopo._validate``) and ``segtopo.segment.frame`` and
+``.mitosis``; never ``pipeline``, ``cli`` or ``report``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+
+import numpy as np
+
+from segtopo._validate import InputError
+from segtopo.segment.frame import _segment_defaults, _segment_image
+from segtopo.segment.mitosis import _MitosisTracker
+
+
+def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Iterator[np.ndarray]:
+    """Segment a stack frame by frame, streaming (two frames of labels in memory at most).
+
+    Parameters
+    ----------
+    frames : iterable of (M, N) ndarray
+        The frames, e.g. ``segtopo.io.iter_frames(path)`` or a 3D array (its
+        first axis is iterated), in time order.
+    temporal : bool
+        Treat the frames as a time-lapse and recover daughters of dividing cells that the
+        single-frame segmentation merged with a neighbour (see *Mitotic daughters* below).
+        False segments every frame on its own, exactly as :func:`segment`.
+    **kwargs
+        Options of :func:`segment`. ``correction``, ``seeds`` and ``mask`` may be
+        one 2D array (used for every frame) or an iterable/stack giving one per
+        frame.
+
+    Yields
+    ------
+    labels : (M, N) ndarray of int32
+        The labels of each frame, in order.
+
+    Raises
+    ------
+    InputError
+        Bad frames or options (see :func:`segment`); per-frame corrections, seeds or
+        masks that run out before the frames.
+
+    Notes
+    -----
+    *Mitotic daughters* (``temporal=True``). A cell about to divide rounds up: in a
+    projection of the apical junctions its outline becomes large and round. When it
+    splits, the membrane between a daughter and a neighbour can be too faint to see for a
+    frame or two (the new junction is still forming), so :func:`segment` reads the
+    daughter and the neighbour as one cell, the tracker sees the neighbour's
+    continuation and the division is lost. The stack function follows the cells in
+    mitosis and splits such merges back, only where a division is expected:
+
+    1. A cell *enters mitosis* when it rounds up: it is enlarged (area >= 2 x the median
+       area of the cells that do not touch the image edge), round (circularity
+       ``4 pi area / perimeter**2 >= 0.8``, and not touching the image edge) and was
+       seen growing into that size: its predecessor (the cell of the previous frame it
+       overlaps most, after drift compensation) was not enlarged, or was enlarged and
+       had itself been seen growing. A cell that is large from the first frame on is not
+       rounding. It stays in mitosis while its continuation (mutual best overlap with
+       the next frame) is still enlarged and has not divided. A regular polygon from the
+       square up is that round (0.79 for a square, 0.85 for a hexagon, 0.91 for a
+       digital disc); two ordinary cells merged by the segmentation, which are enlarged
+       too, are not (about 0.5).
+    2. In the next frame, a cell that holds a daughter-sized piece of a cell in mitosis
+       (0.3 to 0.7 of its area) and also >= 0.6 of another cell of the previous frame
+       (so it continues that neighbour) is split in two: a marker watershed on the
+       ridge map of the fine pass (:func:`segment` step 5), seeded by the cores of the
+       two previous cells inside it (the drift between the frames compensated by
+       ``segtopo.track.estimate_drift``). The split is kept when the daughter's piece
+       holds 0.3 to 0.7 of the mother's area.
+
+    Frames with a correction mask or user seeds are never split (they are
+    authoritative). Synthetic time-lapses, whose cells divide without rounding, are
+    unchanged. On the real wing-disc time-lapse (``wing_disc_16bit_timelapse``) one cell
+    in 11 frames is split, the daughter of the visible division, which tracking then
+    finds.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> yy, xx = np.mgrid[0:90, 0:120]
+    >>> image = ((yy % 30 < 2) | (xx % 30 < 2)).astype(np.uint8) * 200
+    >>> [int(lab.max()) for lab in segment_stack([image, image], cell_diameter=30)]
+    [12, 12]
+    """
+    if not isinstance(temporal, bool | np.bool_):
+        raise InputError(f"temporal must be True or False, got {temporal!r}")
+    per_frame = {}
+    for key in ("correction", "seeds", "mask"):
+        val = kwargs.get(key)
+        if val is None or (isinstance(val, np.ndarray) and val.ndim == 2):
+            continue
+        per_frame[key] = iter(val)
+        kwargs.pop(key)
+    options = _segment_defaults()
+    for key in kwargs:
+        if key not in options:
+            raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")
+    mitosis = _MitosisTracker() if temporal else None
+    for i, frame in enumerate(frames):
+        extra = {}
+        for key, it in per_frame.items():
+            try:
+                extra[key] = next(it)
+            except StopIteration:
+                raise InputError(
+                    f"{key} has fewer frames than the image stack (ran out at frame {i}); "
+                    f"give one {key} per frame or a single 2D {key}"
+                ) from None
+        frame = np.asarray(frame)
+        if frame.ndim != 2:
+            raise InputError(
+                f"frame {i} has shape {frame.shape}; segment_stack needs 2D (Y, X) frames "
+                "(project Z-stacks first, e.g. segtopo.io.iter_frames)"
+            )
+        user = {**kwargs, **extra}
+        lab, ridge = _segment_image(frame, **{**options, **user})
+        if mitosis is not None:
+            fixed = user.get("seeds") is not None or (
+                user.get("correction") is not None and np.any(user["correction"])
+            )
+            lab = mitosis.step(lab, ridge, split=not fixed)
+        yield lab

@@ -1,0 +1,256 @@
+"""Four-cell vertices (step 8 of :mod:`segtopo.segment`): 1-2 pixel contacts re-decided.
+
+The four edges around the vertex are fitted as sub-pixel ridge lines; their offsets say
+which pair of cells touches.
+
+Imports: ``segtopo.segment._shared`` only; never ``pipeline``, ``cli`` or ``report``.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from segtopo.segment._shared import _contact_pairs
+
+_VERTEX_KEEP = 0.0  # px: an A-B contact at a 4-cell vertex goes when the C-D offset exceeds this
+_VERTEX_JOIN = 0.5  # px: ... and C-D are made to touch when it exceeds this
+_VERTEX_REACH = 0.6  # edges around a four-cell vertex are fitted up to diameter x this from it
+_VERTEX_INNER = 1.5  # px: ... and from this distance on (closer, the vertex blurs them)
+
+
+def _short_contacts(lab: np.ndarray, max_contact: int):
+    """Pairs of cells touching by at most ``max_contact`` pixel contacts.
+
+    Returns ``(a, b, cy, cx, start, stop, ia, ib, codes)``: the pairs, the mean position
+    of their contacts (midpoints of the two pixels), the slice ``start:stop`` of each
+    pair into the flat pixel indices ``ia`` (the pixel of ``a``) / ``ib`` (of ``b``) of
+    its contacts, and the sorted packed codes ``lo * (top + 1) + hi`` of every touching
+    pair (for look-ups).
+    """
+    h, w = lab.shape
+    top = int(lab.max(initial=0))
+    la, lb, ia, ib = _contact_pairs(lab)
+    swap = la > lb
+    la, lb = np.where(swap, lb, la), np.where(swap, la, lb)
+    ia, ib = np.where(swap, ib, ia), np.where(swap, ia, ib)
+    code = la.astype(np.int64) * (top + 1) + lb
+    order = np.argsort(code, kind="stable")
+    code, ia, ib = code[order], ia[order], ib[order]
+    codes, first, counts = np.unique(code, return_index=True, return_counts=True)
+    short = counts <= max_contact
+    my = (ia // w + ib // w) / 2.0
+    mx = (ia % w + ib % w) / 2.0
+    cum_y = np.concatenate([[0.0], np.cumsum(my)])
+    cum_x = np.concatenate([[0.0], np.cumsum(mx)])
+    start, stop = first[short], first[short] + counts[short]
+    n = counts[short]
+    cy = (cum_y[stop] - cum_y[start]) / n
+    cx = (cum_x[stop] - cum_x[start]) / n
+    a, b = codes[short] // (top + 1), codes[short] % (top + 1)
+    return a, b, cy, cx, start, stop, ia, ib, codes
+
+
+def _fit_line(pts: np.ndarray, weights=None):
+    """Total-least-squares line through ``pts`` (K, 2): (point, unit direction)."""
+    w = np.ones(len(pts)) if weights is None else weights
+    m = (pts * w[:, None]).sum(0) / w.sum()
+    q = pts - m
+    syy, sxx = (w * q[:, 0] ** 2).sum(), (w * q[:, 1] ** 2).sum()
+    sxy = (w * q[:, 0] * q[:, 1]).sum()
+    angle = 0.5 * np.arctan2(2 * sxy, syy - sxx)  # principal axis of the 2 x 2 scatter
+    return m, np.array([np.cos(angle), np.sin(angle)])
+
+
+_PROFILE = np.linspace(-2.0, 2.0, 17)  # offsets (px) across an edge searched for the ridge
+
+
+def _ridge_line(g: np.ndarray, pts: np.ndarray):
+    """Line of the membrane ridge near the boundary points ``pts`` (K, 2), sub-pixel.
+
+    Starts from the line through the pixel boundary, moves every point to the ridge
+    maximum of ``g`` along the normal (within 2 px, parabolic refinement) and re-fits,
+    weighting points by the ridge height; twice.
+    """
+    m, u = _fit_line(pts)
+    step = _PROFILE[1] - _PROFILE[0]
+    idx = np.arange(len(pts))
+    for _ in range(2):
+        n = np.array([-u[1], u[0]])
+        s = pts[:, None, :] + _PROFILE[None, :, None] * n
+        v = ndi.map_coordinates(g, [s[..., 0].ravel(), s[..., 1].ravel()], order=1,
+                                mode="nearest").reshape(s.shape[:2])
+        k = np.clip(v.argmax(1), 1, len(_PROFILE) - 2)
+        f0, f1, f2 = v[idx, k - 1], v[idx, k], v[idx, k + 1]
+        curv = f0 - 2 * f1 + f2
+        off = np.where(curv < 0, 0.5 * (f0 - f2) / np.where(curv < 0, curv, -1.0), 0.0)
+        t = _PROFILE[k] + off * step
+        m, u = _fit_line(pts + t[:, None] * n, np.maximum(f1, 1e-6))
+    return m, u
+
+
+def _vertex_shift(g, win, y0, x0, abcd, centre, reach):
+    """Signed sub-pixel offset of the edges around a four-cell vertex; > 0 favours C-D.
+
+    ``win`` is a window of the labels with origin ``(y0, x0)``; A, B touch at the vertex
+    ``centre`` and C, D touch both. The four edges A-C, A-D, B-C, B-D are fitted as
+    straight ridge lines (:func:`_ridge_line`) from their boundary pixels between
+    ``_VERTEX_INNER`` (1.5 px) and ``reach`` from the vertex. If C and D share the
+    short edge, A-C and A-D leave its A end and B-C, B-D its B end, so the lines B-D and
+    B-C lie beyond the lines A-C and A-D in the direction of B; if A and B share it, they
+    lie short of them. The result is the mean of the two
+    offsets (B-D against A-C, B-C against A-D) at the vertex, about 0.7 x the length of
+    a C-D edge (negative: of an A-B edge). None when an edge has fewer than 3 boundary
+    pixels in reach.
+    """
+    a, b, c, d = abcd
+    yy, xx = np.mgrid[y0 : y0 + win.shape[0], x0 : x0 + win.shape[1]].astype(np.float64)
+    pa = np.concatenate([win[:, :-1].ravel(), win[:-1, :].ravel()])
+    pb = np.concatenate([win[:, 1:].ravel(), win[1:, :].ravel()])
+    my = np.concatenate([yy[:, :-1].ravel(), yy[:-1, :].ravel() + 0.5])
+    mx = np.concatenate([xx[:, :-1].ravel() + 0.5, xx[:-1, :].ravel()])
+    near = np.hypot(my - centre[0], mx - centre[1])
+    near = (near >= _VERTEX_INNER) & (near <= reach)
+    in_b = win == b
+    towards_b = np.array([yy[in_b].mean(), xx[in_b].mean()])
+    off = {}
+    for p, q in ((a, c), (a, d), (b, c), (b, d)):
+        sel = near & (((pa == p) & (pb == q)) | ((pa == q) & (pb == p)))
+        if sel.sum() < 3:
+            return None
+        m, u = _ridge_line(g, np.c_[my[sel], mx[sel]])
+        n = np.array([-u[1], u[0]])
+        if n @ (towards_b - m) < 0:
+            n = -n
+        off[p, q] = n @ (m - centre)
+    return 0.5 * (off[b, d] - off[a, c] + off[b, c] - off[a, d])
+
+
+def _touch(win: np.ndarray, p: int, q: int) -> bool:
+    """Whether labels ``p`` and ``q`` are 4-adjacent somewhere in ``win``."""
+    h = ((win[:, :-1] == p) & (win[:, 1:] == q)) | ((win[:, :-1] == q) & (win[:, 1:] == p))
+    v = ((win[:-1] == p) & (win[1:] == q)) | ((win[:-1] == q) & (win[1:] == p))
+    return bool(h.any() or v.any())
+
+
+_FOUR = ndi.generate_binary_structure(2, 1)
+
+
+def _redraw_vertex(sub: np.ndarray, core: np.ndarray, abcd, join_cd: bool):
+    """Relabel the contact pixels of A and B at a four-cell vertex.
+
+    The ``core`` pixels of ``sub`` (those of A and B that touch) are relabelled so that
+    A and B no longer touch, and C and D touch if ``join_cd`` (else do not). Each core
+    pixel keeps its label or takes C or D; the fewest changes win (then the most compact
+    result: most 4-neighbours with the same label); a change must not split or remove
+    a cell (its number of 4-connected pieces in the window stays). Returns the new
+    window, or None when no relabelling of the core pixels gives that layout.
+    """
+    a, b, c, d = abcd
+    ys, xs = np.nonzero(core)
+    old = sub[ys, xs]
+    n_comp = {lab: ndi.label(sub == lab, _FOUR)[1] for lab in (a, b, c, d)}
+    best, best_key = None, None
+    for choice in itertools.product((0, c, d), repeat=len(ys)):
+        new_vals = np.where(np.array(choice) == 0, old, choice)
+        changes = int((new_vals != old).sum())
+        if changes == 0 or (best_key is not None and changes > best_key[0]):
+            continue
+        trial = sub.copy()
+        trial[ys, xs] = new_vals
+        if _touch(trial, a, b) or _touch(trial, c, d) != join_cd:
+            continue
+        if any(ndi.label(trial == lab, _FOUR)[1] != n_comp[lab] for lab in (a, b, c, d)):
+            continue
+        pad = np.pad(trial, 1, mode="edge")
+        same = sum(
+            int((pad[1 + dy + ys, 1 + dx + xs] == new_vals).sum())
+            for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1))
+        )
+        key = (changes, -same)
+        if best_key is None or key < best_key:
+            best, best_key = trial, key
+    return best
+
+
+def _has_pair(codes: np.ndarray, p: np.ndarray, q: np.ndarray, top: int) -> np.ndarray:
+    """Whether each (p, q) is among the sorted packed pair ``codes`` (vectorised)."""
+    key = np.minimum(p, q).astype(np.int64) * top + np.maximum(p, q)
+    pos = np.clip(np.searchsorted(codes, key), 0, len(codes) - 1)
+    return codes[pos] == key
+
+
+def _four_cell_vertices(lab: np.ndarray, a, b, cy, cx, codes):
+    """The short contacts A-B that sit at a vertex of exactly four cells.
+
+    For each pair, the labels within 2-3 px of its contact that touch both A and B are
+    collected (all pairs at once); the pair is kept when there are exactly two, C and D.
+    Returns the indices of the kept pairs and their C, D.
+    """
+    h, w = lab.shape
+    top = int(lab.max(initial=0)) + 1
+    off = np.arange(-2, 4)
+    ys = np.clip(np.floor(cy).astype(np.int64)[:, None] + off, 0, h - 1)
+    xs = np.clip(np.floor(cx).astype(np.int64)[:, None] + off, 0, w - 1)
+    near = lab[ys[:, :, None], xs[:, None, :]].reshape(len(a), -1).astype(np.int64)
+    aa, bb = a[:, None], b[:, None]
+    ok = (near > 0) & (near != aa) & (near != bb)
+    ok &= _has_pair(codes, np.broadcast_to(aa, near.shape), near, top)
+    ok &= _has_pair(codes, np.broadcast_to(bb, near.shape), near, top)
+    near = np.sort(np.where(ok, near, 0), axis=1)
+    distinct = (near > 0) & np.concatenate(
+        [np.ones((len(a), 1), bool), near[:, 1:] != near[:, :-1]], axis=1
+    )
+    keep = np.nonzero(distinct.sum(1) == 2)[0]
+    # the two distinct labels of each kept row: the largest, and the largest below it
+    d = near[keep, -1]
+    c = np.where(near[keep] < d[:, None], near[keep], 0).max(1)
+    return keep, c, d
+
+
+def _resolve_vertices(lab: np.ndarray, g: np.ndarray, diameter: float):
+    """Re-decide, from the ridge map, which cells touch at four-cell vertices.
+
+    Candidates: pairs A, B touching by 1 or 2 pixel contacts next to two cells C, D that
+    touch both (four cells meeting within a pixel or two, where the pixel grid decides
+    the contact almost by chance). :func:`_vertex_shift` measures from the four edges
+    around the vertex, at sub-pixel precision, the signed length of its short edge
+    (> 0: C-D). When it finds no A-B edge (shift > ``_VERTEX_KEEP``), the contact pixels
+    of A and B are relabelled (:func:`_redraw_vertex`) so that A and B no longer touch;
+    C and D are made to touch when their edge is resolved (shift > ``_VERTEX_JOIN``),
+    otherwise the vertex is left four-fold (no pair touches across it, as annotators
+    draw unresolved vertices); when the grid cannot draw the chosen layout there, the
+    other one is drawn. Returns a copy (``lab`` itself when there is no short contact).
+    """
+    a, b, cy, cx, start, stop, ia, ib, codes = _short_contacts(lab, 2)
+    if len(a) == 0:
+        return lab
+    out = lab.copy()
+    w = lab.shape[1]
+    reach = max(6, int(round(diameter * _VERTEX_REACH)))
+    ks, cs, ds = _four_cell_vertices(lab, a, b, cy, cx, codes)
+    for k, c, d in zip(ks, cs, ds, strict=True):
+        ya, xa = int(np.floor(cy[k])), int(np.floor(cx[k]))
+        y0, x0 = max(0, ya - reach), max(0, xa - reach)
+        win = out[y0 : ya + reach + 2, x0 : xa + reach + 2]
+        shift = _vertex_shift(g, win, y0, x0, (a[k], b[k], c, d), (cy[k], cx[k]), reach)
+        if shift is None or shift <= _VERTEX_KEEP:
+            continue
+        px = np.unique(np.concatenate([ia[start[k] : stop[k]], ib[start[k] : stop[k]]]))
+        py, pxx = px // w, px % w
+        sy0, sx0 = max(0, py.min() - 2), max(0, pxx.min() - 2)
+        sub = out[sy0 : py.max() + 3, sx0 : pxx.max() + 3]
+        if not _touch(sub, a[k], b[k]):  # an earlier vertex already took these pixels
+            continue
+        core = np.zeros(sub.shape, bool)
+        core[py - sy0, pxx - sx0] = True
+        # the resolved layout first; if the grid cannot draw it here, the other one
+        join = shift > _VERTEX_JOIN
+        new = _redraw_vertex(sub, core, (a[k], b[k], c, d), join)
+        if new is None:
+            new = _redraw_vertex(sub, core, (a[k], b[k], c, d), not join)
+        if new is not None:
+            sub[...] = new
+    return out

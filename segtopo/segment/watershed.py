@@ -1,0 +1,238 @@
+"""The watershed core of :mod:`segtopo.segment` (steps 1-3, 5 and 7 of its documentation).
+
+Contrast flattening, the coarse grid, h-minima seeds, merging of weak boundaries, the
+fine-pass ridge map and band watershed, edge fragments and watershed lines.
+
+Imports: ``segtopo.segment._shared`` only; never ``pipeline``, ``cli`` or ``report``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy import ndimage as ndi
+
+from segtopo.segment._shared import _blur, _contact_pairs, _merge_groups, _pieces, _smooth
+
+_COARSE_CELL = 10  # cells are at least this many coarse pixels across
+
+_FINE_REL = 24  # fine-pass core erosion = diameter / _FINE_REL
+_RIDGE_REL = 18  # fine-pass ridge map: Gaussian of sigma diameter / _RIDGE_REL ...
+_SURROUND_REL = 7  # ... minus its surround, a Gaussian of sigma diameter / _SURROUND_REL
+
+
+def _flatten(f: np.ndarray, diameter: float) -> np.ndarray:
+    """Background-subtracted, contrast-normalised image (float32, local RMS = 1)."""
+    bg = _smooth(f, diameter)
+    g = f - bg
+    rms = np.sqrt(np.maximum(_smooth(g * g, diameter), 0))
+    floor = max(float(np.median(rms)) * 0.05, np.finfo(np.float32).tiny)
+    g /= np.maximum(rms, floor)
+    return g
+
+
+def _coarse_factor(diameter: float) -> int:
+    """Block size of the coarse grid: cells are 10-20 coarse pixels across (at most 4)."""
+    return int(max(1, min(4, diameter // _COARSE_CELL)))
+
+
+def _block_reduce(img: np.ndarray, k: int, how: str = "mean") -> np.ndarray:
+    """Reduce ``img`` by ``k x k`` blocks (edge-padded to a multiple of ``k``)."""
+    if k == 1:
+        return img
+    h, w = img.shape
+    ph, pw = -h % k, -w % k
+    if ph or pw:
+        img = np.pad(img, ((0, ph), (0, pw)), mode="edge")
+    blocks = img.reshape(img.shape[0] // k, k, img.shape[1] // k, k)
+    if how == "mean":
+        return blocks.mean(axis=(1, 3), dtype=np.float32)
+    return blocks.max(axis=(1, 3))
+
+
+def _block_expand(img: np.ndarray, k: int, shape) -> np.ndarray:
+    if k == 1:
+        return img
+    return np.repeat(np.repeat(img, k, axis=0), k, axis=1)[: shape[0], : shape[1]]
+
+
+def _auto_seeds(fs: np.ndarray, h: float) -> np.ndarray:
+    """Seeds: the h-minima of the smoothed, contrast-normalised image, one label per blob."""
+    from skimage.morphology import h_minima
+
+    if h > 0:
+        low = h_minima(fs, h).astype(bool)
+    else:
+        from skimage.morphology import local_minima
+
+        low = local_minima(fs)
+    seeds, _ = ndi.label(low, structure=np.ones((3, 3)))
+    return seeds.astype(np.int32, copy=False)
+
+
+def _ridge_map(fn: np.ndarray, diameter: float) -> np.ndarray:
+    """Membrane ridge map of the fine pass: a scale-matched difference of Gaussians.
+
+    The membrane smoothed at ``diameter / 18`` (about the width of a blurred 1-px
+    membrane at 20-px cells) minus its surround at ``diameter / 7``. Subtracting the
+    surround removes what a plain blur keeps: the different cytoplasm levels of
+    neighbouring cells (which shift a boundary towards the darker cell) and the halo
+    of the bright four-cell vertices; what is left peaks on the membrane centreline.
+    """
+    g = _blur(fn, max(0.7, diameter / _RIDGE_REL))
+    g -= _blur(fn, max(1.5, diameter / _SURROUND_REL))
+    return g
+
+
+def _cores(lab: np.ndarray, r: int) -> np.ndarray:
+    """Each region eroded by ``r`` px (square): pixels whose neighbourhood holds one label."""
+    kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+    top = int(lab.max(initial=0))
+    if top < 2**24:  # exact in float32, which OpenCV filters fast
+        lf = lab.astype(np.float32)
+        same = cv2.dilate(lf, kernel, borderType=cv2.BORDER_REPLICATE) == cv2.erode(
+            lf, kernel, borderType=cv2.BORDER_REPLICATE
+        )
+    else:
+        same = ndi.maximum_filter(lab, 2 * r + 1) == ndi.minimum_filter(lab, 2 * r + 1)
+    return np.where(same, lab, 0).astype(np.int32, copy=False)
+
+
+def _restore_vanished(lab: np.ndarray, cores: np.ndarray) -> np.ndarray:
+    """Give back their whole region to the cells the erosion removed (small or thin)."""
+    top = int(lab.max(initial=0))
+    if top == 0:
+        return cores
+    had = np.bincount(lab.ravel(), minlength=top + 1) > 0
+    kept = np.bincount(cores.ravel(), minlength=top + 1) > 0
+    gone = had & ~kept
+    gone[0] = False
+    if not gone.any():
+        return cores
+    back = gone[lab]
+    return np.where(back, lab, cores)
+
+
+def _band_watershed(g: np.ndarray, cores: np.ndarray, mask=None) -> np.ndarray:
+    """Flood the pixels between the cores (only there: the cores keep their labels)."""
+    from skimage.segmentation import watershed
+
+    free = cores == 0
+    if mask is not None:
+        free &= mask
+    band = cv2.dilate(free.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    if mask is not None:
+        band &= mask
+    out = watershed(g, np.where(band, cores, 0), mask=band)
+    return np.where(free, out, cores).astype(np.int32, copy=False)
+
+
+def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: float):
+    """Merge neighbours separated by a weak boundary, and regions below ``min_area``."""
+    top = int(lab.max(initial=0))
+    if top == 0:
+        return lab
+    flat_f = fs.ravel()
+    flat_l = lab.ravel()
+    la, lb, ia, ib = _contact_pairs(lab)
+    if len(la) == 0:
+        return lab
+    lo = np.minimum(la, lb).astype(np.int64)
+    hi = np.maximum(la, lb).astype(np.int64)
+    code = lo * (top + 1) + hi
+    codes, inv, n_px = np.unique(code, return_inverse=True, return_counts=True)
+    pa, pb = codes // (top + 1), codes % (top + 1)
+    edge_val = np.maximum(flat_f[ia], flat_f[ib])
+    boundary = np.bincount(inv, edge_val, minlength=len(codes)) / n_px
+    # interior level of a cell: its mean over the darker half is approximated by the
+    # mean of the pixels below the cell's own mean (two bincount passes)
+    area = np.bincount(flat_l, minlength=top + 1).astype(np.float64)
+    mean = np.bincount(flat_l, flat_f, minlength=top + 1) / np.maximum(area, 1)
+    below = flat_f <= mean[flat_l]
+    interior = np.bincount(flat_l[below], flat_f[below], minlength=top + 1) / np.maximum(
+        np.bincount(flat_l[below], minlength=top + 1), 1
+    )
+    contrast = boundary - np.maximum(interior[pa], interior[pb])
+    # relative to the typical boundary of this image: most boundaries are real, so the
+    # median contrast is that of a real membrane, whatever the smoothing and the stain
+    typical = float(np.median(contrast)) if len(contrast) else 0.0
+    weak = contrast < threshold * max(typical, 0.0)
+    merge_a, merge_b = [pa[weak]], [pb[weak]]
+    if min_area and min_area > 0:
+        small = area < min_area
+        # each small region joins the neighbour across its weakest boundary
+        cand = np.concatenate([pa, pb]), np.concatenate([pb, pa]), np.concatenate(
+            [contrast, contrast]
+        )
+        s = small[cand[0]]
+        src, dst, con = cand[0][s], cand[1][s], cand[2][s]
+        if len(src):
+            order = np.lexsort((con, src))
+            src, dst = src[order], dst[order]
+            first = np.ones(len(src), bool)
+            first[1:] = src[1:] != src[:-1]
+            merge_a.append(src[first])
+            merge_b.append(dst[first])
+    lut = _merge_groups(top, np.concatenate(merge_a), np.concatenate(merge_b))
+    return lut[lab]
+
+
+def _drop_edge_fragments(lab: np.ndarray, fraction: float) -> np.ndarray:
+    """Set to 0 the thick edge cells smaller than ``fraction`` x the median area.
+
+    These are slivers of cells mostly outside the field of view: border cells whose
+    shape and neighbours are unknown.
+    """
+    top = int(lab.max(initial=0))
+    if top == 0:
+        return lab
+    area = np.bincount(lab.ravel(), minlength=top + 1)
+    edge = np.zeros(top + 1, bool)
+    edge[np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]])] = True
+    edge[0] = False
+    inner = (area > 0) & ~edge
+    inner[0] = False
+    if not inner.any():
+        return lab
+    typical = float(np.median(area[inner]))
+    drop = edge & (area < fraction * typical)
+    if not drop.any():
+        return lab
+    # only fragments thick enough to read as outside tissue (segtopo.topology treats a
+    # 0-region >= 5 px across as outside, so their neighbours become border cells); thin
+    # slivers stay cells, otherwise an interior neighbour would silently lose a side
+    gone = drop[lab]
+    thick = ndi.binary_opening(gone, structure=np.ones((5, 5), bool))
+    thick_area = np.bincount(lab[thick], minlength=top + 1)
+    drop &= thick_area >= 0.5 * area
+    lut = np.arange(top + 1, dtype=np.int32)
+    lut[drop] = 0
+    return lut[lab]
+
+
+def _add_lines(lab: np.ndarray) -> np.ndarray:
+    """Turn direct contacts into 1-pixel membrane lines (label 0), in place on a copy."""
+    out = lab.copy()
+    right = (lab[:, :-1] != lab[:, 1:]) & (lab[:, :-1] > 0) & (lab[:, 1:] > 0)
+    down = (lab[:-1, :] != lab[1:, :]) & (lab[:-1, :] > 0) & (lab[1:, :] > 0)
+    # the higher-labelled pixel of each contact becomes membrane: one side only, so the
+    # line is one pixel wide
+    hr = np.where(lab[:, :-1] > lab[:, 1:], 0, 1)
+    hd = np.where(lab[:-1, :] > lab[1:, :], 0, 1)
+    ys, xs = np.nonzero(right)
+    out[ys, xs + hr[ys, xs]] = 0
+    ys, xs = np.nonzero(down)
+    out[ys + hd[ys, xs], xs] = 0
+    # a line can cut a thin strip (an edge sliver's 1-px tail) off its cell: the cell keeps
+    # its largest 4-connected piece, the cut-off pixels become membrane
+    pieces, owner = _pieces(out)
+    if len(np.unique(owner[1:])) == len(owner) - 1:
+        return out
+    size = np.bincount(pieces.ravel(), minlength=len(owner))
+    order = np.lexsort((-size[1:], owner[1:])) + 1
+    first = np.ones(len(order), bool)
+    first[1:] = owner[order][1:] != owner[order][:-1]
+    keep = np.zeros(len(owner), bool)
+    keep[order[first]] = True
+    out[~keep[pieces]] = 0
+    return out
