@@ -1,6 +1,7 @@
 """The typical cell diameter of a membrane image, from its autocorrelation.
 
-Imports: ``segtopo.segment._shared`` only; never ``pipeline``, ``cli`` or ``report``.
+Imports: the ground floor (``segtopo._validate``) and ``segtopo.segment._shared``;
+never ``pipeline``, ``cli`` or ``report``.
 """
 
 from __future__ import annotations
