@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import os
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -79,3 +80,37 @@ def test_report_of_a_failed_stack_shows_its_error(tmp_path):
     assert "<TIFF>" not in text  # escaped
     summary = report.terminal_summary(tmp_path, manifest)
     assert "FAILED bad: segment: bad.tif" in summary and "0 of 1 stack(s) ok" in summary
+
+
+def test_report_tables_fit_the_page_and_explain_infinite_statistics(batch_with_figures):
+    _, out, _ = batch_with_figures
+    text = (out / "report.html").read_text(encoding="utf-8")
+    tables = text.count("<table>")
+    assert tables >= 5 and text.count('<div class="tw"><table>') == tables  # all scroll
+    cells = re.findall(r"<td[^>]*>(.*?)</td>", text)
+    assert not [c for c in cells if c.strip() in ("inf", "-inf", "-0", "nan", "-0.0")]
+    if "gibson" in text and "∞" in text:  # Gibson's model has no 4-sided cells
+        assert "Why gibson shows ∞ and p = 0." in text
+    assert "figures " in text and " s of the run" in text
+
+
+def test_report_shows_the_time_of_cached_stages(tmp_path, batch_with_figures):
+    scene, first, _ = batch_with_figures
+    out = tmp_path / "out"
+    shutil.copytree(first, out)  # a re-run of the same batch in a copy of its folder
+    again = pipeline.run_batch(scene, out, workers=1)
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert all(s["cached"] for r in again.manifest["stacks"].values()
+               for s in r["stages"].values())
+    assert re.search(r"cached \(\d[\d.]* s when computed\)", text)
+    assert "taken from the cache" in report.terminal_summary(out, again.manifest)
+
+
+def test_timelapse_stack_has_an_animation_in_the_report(batch_with_figures):
+    _, out, res = batch_with_figures
+    gifs = list(out.rglob("timelapse.gif"))
+    if pipeline.stage_available("track") is not None:
+        pytest.skip("tracking is not available")
+    assert len(gifs) == 1
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert text.count('src="data:image/gif;base64,') == 1 and "magenta rings" in text

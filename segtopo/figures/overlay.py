@@ -179,7 +179,7 @@ def _draw_markers(draw, zoom: float, marks: dict, radius: float, top: int) -> No
 
 
 def overlay_image(image, labels, cells: pd.DataFrame, *, title: str | None = None,
-                  pixel_size: float | None = None, alpha: float = 0.55, width: int = 960,
+                  pixel_size: float | None = None, alpha: float = 0.55, width: int = 720,
                   marks: dict | None = None, subtitle: str | None = None,
                   zoom: int | None = None):
     """The overlay as a picture: title, legend of the classes and a scale bar.
@@ -271,7 +271,7 @@ def save_overlay(path, image, labels, cells: pd.DataFrame, **kwargs) -> Path:
 
     pic = overlay_image(image, labels, cells, **kwargs)
     with atomic_path(path) as tmp:
-        pic.save(tmp, format="PNG", compress_level=3)
+        pic.save(tmp, format="PNG", compress_level=2)
     return Path(path)
 
 

@@ -74,12 +74,16 @@ def plot_sigma(sigma: pd.DataFrame, fit: dict | None = None, *, ax=None, label: 
     ax.set_xlabel("number of neighbours n")
     ax.set_ylabel("σₙ (divisions per cell per frame)")
     ax.set_xticks(sigma[C.N_NEIGHBORS].to_numpy())
+    # beside the axes in a figure of its own; in a panel, lower right (sigma_n rises with n)
+    where = ({"loc": "upper left", "bbox_to_anchor": (1.02, 1.0)} if own else
+             {"loc": "lower right"})
     if len(n) or len(cur["zero"][0]):
-        ax.legend(fontsize=8, frameon=False, loc="upper left")
+        ax.legend(fontsize=8, frameon=False, **where)
     else:
         ax.text(0.5, 0.5, "no divisions observed", transform=ax.transAxes, ha="center")
     if own:
-        fixed_margins(fig, left=0.85)
+        fig.set_size_inches(7.0, 3.4)
+        fixed_margins(fig, left=0.85, right=2.5)
     return fig
 
 
