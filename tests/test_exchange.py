@@ -271,3 +271,22 @@ def test_read_trackdir_takes_the_calibration_from_the_tables(trackdir):
     assert td.frame_interval == pytest.approx(300.0)
     assert td.pixel_size is None  # segtopo track was given no pixel size
     assert td.shape == (300, 360) and td.n_frames == 8
+
+
+def test_trackmate_spots_carry_the_cells_outlines(trackdir, tables, tmp_path):
+    tracks, _ = tables
+    out = tmp_path / "roi.xml"
+    assert main(["export", str(trackdir), "--format", "trackmate", "-o", str(out)]) == 0
+    spots = ET.parse(out).getroot().findall("./Model/AllSpots/SpotsInFrame/Spot")
+    with_roi = [s for s in spots if s.get("ROI_N_POINTS")]
+    assert len(with_roi) == len(spots)
+    ratios = []
+    for s in with_roi:
+        xy = np.array(s.text.split(), float).reshape(-1, 2)
+        assert len(xy) == int(s.get("ROI_N_POINTS")) >= 3
+        x, y = xy[:, 0], xy[:, 1]
+        polygon = 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+        if not int(s.get("IS_BORDER")):
+            ratios.append(polygon / float(s.get("AREA")))
+    # a pixel-edge polygon traced through pixel centres is a little smaller than the cell
+    assert 0.85 < np.median(ratios) < 1.05 and len(ratios) > 500

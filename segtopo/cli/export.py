@@ -134,6 +134,20 @@ def _ctc(out: Path, src: Path, tracks, movie) -> str:
     return f"a Cell Tracking Challenge lineage ({len(table)} tracks)"
 
 
+def _outlines(src: Path, tracks, movie, cell_outlines):
+    """Cell outlines from the label images beside the tracks (None when there are none)."""
+    from segtopo import io
+
+    if movie is not None:  # EpiCure: the label movie's values are the track ids = labels
+        from segtopo.exchange.epicure import iter_label_movie
+
+        return cell_outlines(iter_label_movie(movie), tracks, column="label")
+    masks = sorted(src.glob("mask*.tif"))
+    if masks and "ctc_label" in tracks.columns:
+        return cell_outlines((io.read_labels(m) for m in masks), tracks)
+    return None
+
+
 def _export(args: argparse.Namespace) -> int:
     from segtopo._validate import InputError
 
@@ -150,11 +164,13 @@ def _export(args: argparse.Namespace) -> int:
             write_geff(args.output, tracks, divisions, pixel_size=px, frame_interval=dt)
             what = f"a GEFF graph ({len(tracks)} nodes)"
         elif args.fmt == "trackmate":
-            from segtopo.exchange.trackmate import write_trackmate
+            from segtopo.exchange.trackmate import cell_outlines, write_trackmate
 
+            outlines = _outlines(args.source, tracks, frames, cell_outlines)
             write_trackmate(args.output, tracks, pixel_size=px, frame_interval=dt, shape=shape,
-                            n_frames=n_frames, image_name=f"{name}.tif")
-            what = f"a TrackMate XML ({len(tracks)} spots)"
+                            n_frames=n_frames, image_name=f"{name}.tif", outlines=outlines)
+            what = (f"a TrackMate XML ({len(tracks)} spots"
+                    f"{', with their outlines' if outlines is not None else ''})")
         else:
             what = _ctc(args.output, args.source, tracks, frames)
         units = (f"pixel size {px:g} um" if px else "no pixel size (pixel units)") + ", " + (

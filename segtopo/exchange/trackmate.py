@@ -11,7 +11,8 @@ Layout (that of the files TrackMate 7 saves, ``fiji.plugin.trackmate.io.TmXmlWri
   ``name``, ``POSITION_X`` / ``POSITION_Y`` (the centroid's column / row in calibrated
   units; ``POSITION_Z`` = 0), ``POSITION_T``, ``FRAME``, ``AREA``, ``PERIMETER``,
   ``RADIUS`` (of the disc of the cell's area), ``QUALITY`` (1), ``VISIBILITY`` (1) and
-  segtopo's ``N_NEIGHBORS``, ``IS_BORDER``, ``LABEL``, ``SEGTOPO_TRACK_ID``;
+  segtopo's ``N_NEIGHBORS``, ``IS_BORDER``, ``LABEL``, ``SEGTOPO_TRACK_ID``, and, when the
+  label images are at hand, the cell's outline as the spot's ROI (``ROI_N_POINTS``);
 * ``AllTracks``: one ``Track`` per lineage (a founder cell and all its descendants, i.e. a
   connected component of the graph, as TrackMate defines tracks) with its ``Edge``
   elements (``SPOT_SOURCE_ID`` -> ``SPOT_TARGET_ID``; a division is a split: the mother's
@@ -36,7 +37,7 @@ from segtopo import _columns as C
 from segtopo._atomic import write_bytes
 from segtopo.exchange._graph import tracks_to_graph_arrays
 
-__all__ = ["write_trackmate", "trackmate_xml"]
+__all__ = ["write_trackmate", "trackmate_xml", "cell_outlines"]
 
 TRACKMATE_VERSION = "7.11.1"
 
@@ -85,6 +86,58 @@ _TRACK_FEATURES = (
 )
 
 
+def cell_outlines(label_frames, tracks: pd.DataFrame, *, column: str = "ctc_label",
+                  tolerance: float = 0.75) -> list:
+    """The outline of every row of ``tracks``, for TrackMate's spot ROIs.
+
+    Parameters
+    ----------
+    label_frames : iterable of (M, N) ndarray of int
+        The label images in frame order (streamed), e.g. a track folder's CTC masks.
+    tracks : DataFrame
+        ``frame``, ``y``, ``x`` and ``column`` (the value of each cell in its frame).
+    column : str
+        Column holding the label values of ``label_frames`` (``ctc_label`` for the CTC
+        masks of ``segtopo track``, ``label`` for per-frame label images).
+    tolerance : float
+        Douglas-Peucker tolerance (pixels) of the polygon simplification.
+
+    Returns
+    -------
+    list of (K, 2) ndarray or None
+        Per row: polygon vertices (x, y) in pixels relative to the row's centroid, or None
+        when the cell is not found in its frame.
+    """
+    from skimage.measure import approximate_polygon, find_contours, regionprops
+
+    out = [None] * len(tracks)
+    rows = {int(f): g for f, g in tracks.groupby(C.FRAME)}
+    for t, labels in enumerate(label_frames):
+        g = rows.get(t)
+        if g is None:
+            continue
+        where = dict(zip(g[column].astype(np.int64).tolist(), range(len(g)), strict=True))
+        pos = g.index.to_numpy()
+        for region in regionprops(np.asarray(labels)):
+            k = where.get(int(region.label))
+            if k is None:
+                continue
+            r0, c0 = region.bbox[:2]
+            contours = find_contours(np.pad(region.image, 1).astype(np.uint8), 0.5)
+            if not contours:
+                continue
+            contour = max(contours, key=len)
+            ring = approximate_polygon(contour, tolerance=tolerance)[:-1]
+            if len(ring) < 3:  # a cell of a few pixels: keep every contour point
+                ring = contour[:-1]
+            if len(ring) < 3:
+                continue
+            row = tracks.loc[pos[k]]
+            out[tracks.index.get_loc(pos[k])] = np.column_stack(
+                [ring[:, 1] + c0 - 1 - row[C.X], ring[:, 0] + r0 - 1 - row[C.Y]])
+    return out
+
+
 def _num(v) -> str:
     """A number as TrackMate writes it (repr-exact floats, plain integers)."""
     if isinstance(v, (bool, np.bool_)):
@@ -104,7 +157,8 @@ def _declarations(parent, tag: str, features) -> None:
 
 def trackmate_xml(tracks: pd.DataFrame, *, pixel_size: float | None = None,
                   frame_interval: float | None = None, shape: tuple[int, int] | None = None,
-                  n_frames: int | None = None, image_name: str = "") -> ET.ElementTree:
+                  n_frames: int | None = None, image_name: str = "",
+                  outlines: list | None = None) -> ET.ElementTree:
     """Build the TrackMate XML document of a ``tracks`` table.
 
     Parameters
@@ -123,6 +177,10 @@ def trackmate_xml(tracks: pd.DataFrame, *, pixel_size: float | None = None,
     image_name : str
         ``ImageData filename``; TrackMate opens a blank image of that size when the file is
         not beside the XML.
+    outlines : list of (K, 2) ndarray or None, optional
+        Per row, the cell's polygon (x, y) in pixels relative to its centroid
+        (:func:`cell_outlines`): written as the spot's ROI (``ROI_N_POINTS`` and the
+        calibrated coordinates as text), so TrackMate draws the cells' shapes.
 
     Returns
     -------
@@ -184,7 +242,11 @@ def trackmate_xml(tracks: pd.DataFrame, *, pixel_size: float | None = None,
         for i in order[lo:hi].tolist():
             attrs = {"ID": str(i), "name": f"ID{i}"}
             attrs.update({k: v[i] for k, v in text.items()})
-            ET.SubElement(in_frame, "Spot", attrs)
+            spot = ET.SubElement(in_frame, "Spot", attrs)
+            ring = None if outlines is None else outlines[i]
+            if ring is not None and len(ring) >= 3:
+                spot.set("ROI_N_POINTS", str(len(ring)))
+                spot.text = " ".join(_num(v) for v in (np.asarray(ring, float) * dx).ravel())
 
     all_tracks = ET.SubElement(model, "AllTracks")
     filtered = []
@@ -261,8 +323,8 @@ def write_trackmate(path, tracks: pd.DataFrame, **kwargs) -> Path:
     tracks : DataFrame
         segtopo's ``tracks`` table.
     **kwargs
-        ``pixel_size``, ``frame_interval``, ``shape``, ``n_frames``, ``image_name`` of
-        :func:`trackmate_xml`.
+        ``pixel_size``, ``frame_interval``, ``shape``, ``n_frames``, ``image_name``,
+        ``outlines`` of :func:`trackmate_xml`.
 
     Returns
     -------

@@ -113,13 +113,15 @@ def overlay_rgb(image, labels, cells: pd.DataFrame, *, alpha: float = 0.55,
     labels = np.asarray(labels)
     rgb_lut, a_lut = class_lut(labels, cells, border_alpha=0.45)
     rgb_lut = rgb_lut * 255.0
-    if image is None:
-        base = np.full(labels.shape + (3,), 255.0, np.float32)
+    if image is None:  # colours over white: one colour per label, looked up
+        lut = np.clip(255.0 * (1 - a_lut[:, None]) + rgb_lut * a_lut[:, None] + 0.5, 0, 255)
+        out = lut.astype(np.uint8)[labels]
     else:
-        base = np.repeat(_stretch(image)[..., None] * 255.0, 3, axis=2)
-        a_lut = a_lut * float(alpha)
-    a = a_lut[labels][..., None]
-    out = np.clip(base * (1 - a) + rgb_lut[labels] * a + 0.5, 0, 255).astype(np.uint8)
+        a_lut = (a_lut * float(alpha)).astype(np.float32)
+        a = a_lut[labels][..., None]
+        grey = _stretch(image)[..., None] * np.float32(255.0)
+        out = np.clip(grey * (1 - a) + rgb_lut.astype(np.float32)[labels] * a + 0.5, 0,
+                      255).astype(np.uint8)
     out = _upscale(out, zoom)
     lab = _upscale(labels, zoom)
     edge = np.zeros(lab.shape, bool)

@@ -217,9 +217,9 @@ class _Chart:
 
         from segtopo._atomic import atomic_path
 
-        out = self.img.resize((self.w, self.h), Image.Resampling.LANCZOS)
+        out = self.img.resize((self.w, self.h), Image.Resampling.BOX)  # 2 x 2 mean
         with atomic_path(path) as tmp:
-            out.save(tmp, format="PNG", compress_level=6)
+            out.save(tmp, format="PNG", compress_level=3)
         return Path(path)
 
 
