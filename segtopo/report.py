@@ -37,7 +37,7 @@ margin-top:1.6em} h3{margin-bottom:.3em}
 table{border-collapse:collapse;margin:.5em 0;font-size:.9em}
 .tw{max-width:100%;overflow-x:auto} .note{font-size:.9em;color:#444;max-width:60em}
 figure{margin:0} figcaption{font-size:.85em;color:#555;max-width:640px}
-td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right} th{background:#f2f2f2}
+td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right} th{background:#f2f2f2;white-space:nowrap}
 td.l,th.l{text-align:left} .fail{color:#b00020;font-weight:600} .ok{color:#1b7e1b}
 .figs{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
 .figs img{max-width:100%;height:auto;border:1px solid #ddd} .muted{color:#777;font-size:.9em}
@@ -148,9 +148,20 @@ def _impossible_classes(states: pd.DataFrame | None, cedh: pd.DataFrame | None) 
     return {m: sorted(g[C.N_NEIGHBORS].astype(int)) for m, g in zero.groupby("model")}
 
 
+def _params_text(text) -> str:
+    """``{"lambda": 0.0}`` -> ``lambda = 0`` (the fixed parameters of a model run)."""
+    try:
+        params = json.loads(text) if isinstance(text, str) else {}
+    except ValueError:
+        return html.escape(str(text))
+    return ", ".join(f"{html.escape(str(k))} = {_fmt(v)}" for k, v in params.items()) or "–"
+
+
 def _models_table(models: pd.DataFrame) -> pd.DataFrame:
     out = pd.DataFrame({"model": models["model"]})
-    if "value" in models.columns:
+    if "params" in models.columns and (models["params"].fillna("{}") != "{}").any():
+        out["fixed parameters"] = [_params_text(t) for t in models["params"]]
+    if "value" in models.columns and models["value"].notna().any():
         out["fitted parameter [95 % CI]"] = [
             f"{html.escape(str(p))} = {_ci(v, lo, hi)}" if isinstance(p, str) and p else "–"
             for p, v, lo, hi in zip(models["parameter"], models["value"], models["ci_low"],
@@ -159,6 +170,24 @@ def _models_table(models: pd.DataFrame) -> pd.DataFrame:
                       ("chi2_pvalue", "p (χ²)"), ("g", "G"), ("g_pvalue", "p (G)")):
         if col in models.columns:
             out[name] = models[col]
+    return out
+
+
+def _simulation_table(sim: pd.DataFrame) -> pd.DataFrame:
+    """One row per simulation: sizes, events, final CEDH by class, distance, lambda."""
+    out = sim[["simulation", "experiment"]].copy()
+    for col, name in (("cells", "cells"), ("interior_cells", "interior"),
+                      ("divisions", "divisions"), ("t1_events", "T1 events")):
+        if col in sim.columns:
+            out[name] = sim[col]
+    for col in sim.columns:
+        if col.startswith("p") and col[1:].isdigit():
+            out[f"n = {col[1:]}"] = sim[col]
+    if "l1_to_published" in sim.columns:
+        out["L1 to published"] = sim["l1_to_published"]
+    if "lambda" in sim.columns:
+        out["lambda ± se"] = [f"{_fmt(v)} ± {_fmt(e)}" for v, e in
+                              zip(sim["lambda"], sim["lambda_se"], strict=True)]
     return out
 
 
@@ -350,7 +379,7 @@ def render_report(outdir, manifest: dict) -> str:
                      "goodness-of-fit statistics with their p-values (small p: the model is "
                      "rejected).</p>")
         parts.append(_table(_models_table(models),
-                            html_cols=("fitted parameter [95 % CI]",)))
+                            html_cols=("fitted parameter [95 % CI]", "fixed parameters")))
         for name, classes in impossible.items():
             cl = ", ".join(map(str, classes))
             count = int(cedh.loc[cedh[C.N_NEIGHBORS].isin(classes), C.COUNT].sum())
@@ -374,7 +403,11 @@ def render_report(outdir, manifest: dict) -> str:
                          + _table(_wide_by_class(states, "model").reset_index()))
     sim = _read_csv(summary / "simulation.csv")
     if sim is not None:
-        parts.append("<h2>Vertex simulations</h2>" + _table(sim))
+        parts.append("<h2>Vertex simulations</h2>" + _table(_simulation_table(sim),
+                                                           html_cols=("lambda ± se",)))
+        for _, row in sim[~sim["success"].astype(bool)].iterrows():
+            parts.append(f'<p class="fail">{html.escape(str(row["simulation"]))}: '
+                         f"{html.escape(str(row['message']))}</p>")
         figs = "".join(_img(outdir / "simulations" / str(n) / "summary.png", f"simulation {n}",
                             1060) for n in sim["simulation"])
         if figs:
