@@ -151,7 +151,7 @@ def plot_cedh(
     ax.set_xlabel("number of neighbours n")
     ax.set_ylabel("fraction of cells")
     ax.set_xticks(n)
-    ax.set_ylim(0, max(0.55, float(np.nanmax(np.append(f, 0))) * 1.2))
+    ax.set_ylim(0, max(0.55, float(np.nanmax(np.append(f + err[1], 0))) * 1.1))
     # the legend beside the axes (above them in a panel), never over the bars or lines
     where = ({"loc": "upper left", "bbox_to_anchor": (1.02, 1.0)} if own else
              {"loc": "lower left", "bbox_to_anchor": (0.0, 1.01), "ncol": 2})
