@@ -26,7 +26,9 @@ It hashes (every entry is one sha256):
   ``test_cli_model.py`` makes to a public function of ``segtopo.models`` or
   ``segtopo.compare`` (the tests are run in-process with a recording plugin; the result's
   wall-clock ``elapsed`` is left out), plus the steady state and an evolution of every
-  registered model with its defaults.
+  registered model with its defaults;
+* ``vertex``: vertex-model runs (a growing sheet, a T1 tissue, a noisy sheet with triangles
+  and a T2 threshold, random division axes): the whole ``SimulationResult`` and its tables.
 
 Arrays are hashed as dtype, shape and raw bytes; floats as ``float.hex``; tables as CSV
 text with every float written in full (``repr``). Nothing here depends on timing, paths or
@@ -318,7 +320,26 @@ def hash_models(out: dict):
         out[f"models/{name}/evolve"] = _sha({k: v for k, v in r.items() if k != "elapsed"})
 
 
-FAMILIES = ("segment", "embryo", "synthetic", "run", "models")
+def hash_vertex(out: dict):
+    from segtopo.vertex import grow, hexagonal_sheet, simulate, t1_tissue
+    from segtopo.vertex.tables import simulation_tables
+
+    runs = {
+        "grow": lambda: grow(60, seed=3, check="op"),
+        "t1_tissue": lambda: t1_tissue(40, n_steps=600, frame_every=50, seed=1),
+        "noisy_t2": lambda: simulate(hexagonal_sheet(30), n_steps=300, frame_every=25,
+                                     noise_amplitude=0.2, min_sides=3, t2_area=0.3, seed=4,
+                                     dt=0.01),
+        "random_axis": lambda: simulate(hexagonal_sheet(12), max_cells=30, grow=True,
+                                        division_axis="random", frame_every=20, seed=5),
+    }
+    for name, run in runs.items():
+        res = run()
+        out[f"vertex/{name}/result"] = _sha(res)
+        out[f"vertex/{name}/tables"] = _sha(simulation_tables(res))
+
+
+FAMILIES = ("segment", "embryo", "synthetic", "run", "models", "vertex")
 
 
 def main(argv=None) -> int:
@@ -336,7 +357,8 @@ def main(argv=None) -> int:
             print(f"{fam}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     if args.output:
         args.output.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
-    print(f"{len(out)} hashes; combined {hashlib.sha256(json.dumps(out, sort_keys=True).encode()).hexdigest()}")
+    combined = hashlib.sha256(json.dumps(out, sort_keys=True).encode()).hexdigest()
+    print(f"{len(out)} hashes; combined {combined}")
     if args.compare:
         ref = json.loads(args.compare.read_text())
         if args.only:
