@@ -188,43 +188,13 @@ def simulate(
     SimulationResult
     """
     params = VertexParams() if params is None else params
-    check_choice(check, CHECKS, name="check")
-    check_choice(division_axis, ("long", "random"), name="division_axis")
-    t1_threshold = check_positive(t1_threshold, name="t1_threshold")
-    t1_length = 1.5 * t1_threshold if t1_length is None else check_positive(
-        t1_length, name="t1_length")
-    if t1_length <= t1_threshold:
-        raise InputError(
-            f"t1_length={t1_length:g} must exceed t1_threshold={t1_threshold:g}, otherwise new "
-            "edges are immediately flipped back; use e.g. 1.5 x the threshold"
-        )
-    noise_amplitude = check_positive(noise_amplitude, name="noise_amplitude", allow_zero=True)
-    noise_persistence = check_positive(noise_persistence, name="noise_persistence")
-    frame_every = int(check_positive(frame_every, name="frame_every"))
-    check_choice(min_sides, (3, 4), name="min_sides")
-    if n_steps is None and max_cells is None:
-        raise InputError("give n_steps or max_cells (when to stop)")
-    if n_steps is not None:
-        n_steps = int(check_positive(n_steps, name="n_steps"))
-    if grow:
-        newborn_area = check_positive(newborn_area, name="newborn_area")
-        cycle_time = check_positive(cycle_time, name="cycle_time")
-        cycle_cv = check_positive(cycle_cv, name="cycle_cv", allow_zero=True)
-        stall_ratio = check_positive(stall_ratio, name="stall_ratio", allow_zero=True)
-        if 0.5 * cycle_time <= frame_every * dt:
-            raise InputError(
-                f"frames are {frame_every * dt:g} time units apart but cells may divide "
-                f"{0.5 * cycle_time:g} after birth; lower frame_every or raise cycle_time so "
-                "that every cell is seen in at least one frame"
-            )
-    max_area = 2 * newborn_area if grow else float(np.max(mesh.target_area, initial=1.0))
-    dt = check_dt(dt, params, max_area=max_area, min_length=t1_threshold,
-                  noise_amplitude=noise_amplitude)
-    problems = topology_problems(mesh)
-    if problems:
-        raise InputError(f"the starting tissue has broken topology: {problems[0]}")
-    if np.any(mesh.target_area <= 0):
-        raise InputError("target areas must be > 0; check the starting tissue")
+    (dt, n_steps, frame_every, t1_threshold, t1_length, noise_amplitude, noise_persistence,
+     newborn_area, cycle_time, cycle_cv, stall_ratio) = _check_simulation_options(
+        mesh, params, dt=dt, n_steps=n_steps, max_cells=max_cells, frame_every=frame_every,
+        t1_threshold=t1_threshold, t1_length=t1_length, min_sides=min_sides,
+        noise_amplitude=noise_amplitude, noise_persistence=noise_persistence, grow=grow,
+        newborn_area=newborn_area, cycle_time=cycle_time, cycle_cv=cycle_cv,
+        stall_ratio=stall_ratio, division_axis=division_axis, check=check)
     rng = np.random.default_rng(seed)
     mesh = mesh.copy()
     config = {
@@ -265,52 +235,15 @@ def simulate(
         update_noise(mesh, dt, amplitude=noise_amplitude, persistence=noise_persistence,
                      rng=rng)
         if grow:
-            free = mesh.areas() >= stall_ratio * mesh.target_area
-            mesh.phase = np.where(free, mesh.phase + dt / mesh.cycle_time, mesh.phase)
-            mesh.target_area = newborn_area * (1 + np.minimum(mesh.phase, 1.0))
+            _advance_cycles(mesh, dt, stall_ratio=stall_ratio, newborn_area=newborn_area)
         euler_step(mesh, params, dt)
         frame_next = len(snapshots)
-        # T1 transitions: classes before the operations
-        events = resolve_short_edges(mesh, threshold=t1_threshold, new_length=t1_length,
-                                     min_sides=min_sides, after_op=after_op)
-        for faces, classes in events:
-            tracks = [int(mesh.track_id[f]) if f >= 0 else 0 for f in faces]
-            t1_rows.append([step, mesh.time, frame_next, *tracks, *classes])
-        small = np.flatnonzero((mesh.n_sides() == 3) & (mesh.areas() < t2_area))
-        for c in small[::-1].tolist():  # highest id first: lower ids do not shift
-            tid = int(mesh.track_id[c])
-            if remove_triangle(mesh, c):
-                t2_rows.append([step, mesh.time, frame_next, tid])
-                after_op(mesh, "T2")
+        _t1_and_t2(mesh, step, frame_next, t1_rows, t2_rows, t1_threshold=t1_threshold,
+                   t1_length=t1_length, t2_area=t2_area, min_sides=min_sides, after_op=after_op)
         if grow:
-            ready = np.flatnonzero(mesh.phase >= 1.0)
-            if ready.size:
-                n_now = mesh.n_neighbors()
-                n_sides = mesh.n_sides()
-                centre = mesh.centroids()
-            for c in ready.tolist():
-                new = None
-                for attempt in range(4):  # the chosen axis, then random ones
-                    axis = division_axis if attempt == 0 else "random"
-                    new = divide(mesh, c, division_direction(mesh, c, axis=axis, rng=rng))
-                    if new is not None:
-                        break
-                if new is None:
-                    mesh.phase[c] -= 0.02  # retry a little later (random axis next time)
-                    continue
-                mother = int(mesh.track_id[c])
-                mesh.track_id[[c, new]] = [next_track, next_track + 1]
-                mesh.parent_track_id[[c, new]] = mother
-                mesh.birth_time[[c, new]] = mesh.time
-                mesh.cycle_time[[c, new]] = draw_cycles(2)
-                mesh.phase[[c, new]] = 0.0
-                mesh.target_area[[c, new]] = newborn_area
-                nn_after = mesh.n_neighbors()
-                div_rows.append([step, mesh.time, frame_next, mother, next_track,
-                                 next_track + 1, int(n_now[c]), int(n_sides[c]),
-                                 int(nn_after[c]), int(nn_after[new]), *centre[c]])
-                next_track += 2
-                after_op(mesh, "division")
+            next_track = _divide_ready(mesh, rng, step, frame_next, div_rows, next_track,
+                                       division_axis=division_axis, newborn_area=newborn_area,
+                                       draw_cycles=draw_cycles, after_op=after_op)
         if check == "step":
             check_mesh(mesh, context=f"step {step}")
         done = max_cells is not None and mesh.n_cells >= max_cells
@@ -323,6 +256,121 @@ def simulate(
         frac = step / n_steps if n_steps is not None else mesh.n_cells / max_cells
         bar.update(frac, f"step {step}, {mesh.n_cells} cells")
     bar.close()
+    return _simulation_result(mesh, snapshots, div_rows, t1_rows, t2_rows, config, step,
+                              max_cells)
+
+
+def _check_simulation_options(mesh, params, *, dt, n_steps, max_cells, frame_every,
+                              t1_threshold, t1_length, min_sides, noise_amplitude,
+                              noise_persistence, grow, newborn_area, cycle_time, cycle_cv,
+                              stall_ratio, division_axis, check):
+    """The options of :func:`simulate`, checked and converted, and the starting sheet checked.
+
+    Returns ``(dt, n_steps, frame_every, t1_threshold, t1_length, noise_amplitude,
+    noise_persistence, newborn_area, cycle_time, cycle_cv, stall_ratio)``.
+    """
+    check_choice(check, CHECKS, name="check")
+    check_choice(division_axis, ("long", "random"), name="division_axis")
+    t1_threshold = check_positive(t1_threshold, name="t1_threshold")
+    t1_length = 1.5 * t1_threshold if t1_length is None else check_positive(
+        t1_length, name="t1_length")
+    if t1_length <= t1_threshold:
+        raise InputError(
+            f"t1_length={t1_length:g} must exceed t1_threshold={t1_threshold:g}, otherwise new "
+            "edges are immediately flipped back; use e.g. 1.5 x the threshold"
+        )
+    noise_amplitude = check_positive(noise_amplitude, name="noise_amplitude", allow_zero=True)
+    noise_persistence = check_positive(noise_persistence, name="noise_persistence")
+    frame_every = int(check_positive(frame_every, name="frame_every"))
+    check_choice(min_sides, (3, 4), name="min_sides")
+    if n_steps is None and max_cells is None:
+        raise InputError("give n_steps or max_cells (when to stop)")
+    if n_steps is not None:
+        n_steps = int(check_positive(n_steps, name="n_steps"))
+    if grow:
+        newborn_area = check_positive(newborn_area, name="newborn_area")
+        cycle_time = check_positive(cycle_time, name="cycle_time")
+        cycle_cv = check_positive(cycle_cv, name="cycle_cv", allow_zero=True)
+        stall_ratio = check_positive(stall_ratio, name="stall_ratio", allow_zero=True)
+        if 0.5 * cycle_time <= frame_every * dt:
+            raise InputError(
+                f"frames are {frame_every * dt:g} time units apart but cells may divide "
+                f"{0.5 * cycle_time:g} after birth; lower frame_every or raise cycle_time so "
+                "that every cell is seen in at least one frame"
+            )
+    max_area = 2 * newborn_area if grow else float(np.max(mesh.target_area, initial=1.0))
+    dt = check_dt(dt, params, max_area=max_area, min_length=t1_threshold,
+                  noise_amplitude=noise_amplitude)
+    problems = topology_problems(mesh)
+    if problems:
+        raise InputError(f"the starting tissue has broken topology: {problems[0]}")
+    if np.any(mesh.target_area <= 0):
+        raise InputError("target areas must be > 0; check the starting tissue")
+    return (dt, n_steps, frame_every, t1_threshold, t1_length, noise_amplitude,
+            noise_persistence, newborn_area, cycle_time, cycle_cv, stall_ratio)
+
+
+def _advance_cycles(mesh, dt, *, stall_ratio, newborn_area):
+    """Growth: cells not squeezed below ``stall_ratio`` x their target area advance."""
+    free = mesh.areas() >= stall_ratio * mesh.target_area
+    mesh.phase = np.where(free, mesh.phase + dt / mesh.cycle_time, mesh.phase)
+    mesh.target_area = newborn_area * (1 + np.minimum(mesh.phase, 1.0))
+
+
+def _t1_and_t2(mesh, step, frame_next, t1_rows, t2_rows, *, t1_threshold, t1_length, t2_area,
+               min_sides, after_op):
+    """One step's T1 transitions on short edges and T2 extrusions of small triangles, logged."""
+    # T1 transitions: classes before the operations
+    events = resolve_short_edges(mesh, threshold=t1_threshold, new_length=t1_length,
+                                 min_sides=min_sides, after_op=after_op)
+    for faces, classes in events:
+        tracks = [int(mesh.track_id[f]) if f >= 0 else 0 for f in faces]
+        t1_rows.append([step, mesh.time, frame_next, *tracks, *classes])
+    small = np.flatnonzero((mesh.n_sides() == 3) & (mesh.areas() < t2_area))
+    for c in small[::-1].tolist():  # highest id first: lower ids do not shift
+        tid = int(mesh.track_id[c])
+        if remove_triangle(mesh, c):
+            t2_rows.append([step, mesh.time, frame_next, tid])
+            after_op(mesh, "T2")
+
+
+def _divide_ready(mesh, rng, step, frame_next, div_rows, next_track, *, division_axis,
+                  newborn_area, draw_cycles, after_op) -> int:
+    """Divide the cells whose cycle is over, logged; returns the next free track id."""
+    ready = np.flatnonzero(mesh.phase >= 1.0)
+    if ready.size:
+        n_now = mesh.n_neighbors()
+        n_sides = mesh.n_sides()
+        centre = mesh.centroids()
+    for c in ready.tolist():
+        new = None
+        for attempt in range(4):  # the chosen axis, then random ones
+            axis = division_axis if attempt == 0 else "random"
+            new = divide(mesh, c, division_direction(mesh, c, axis=axis, rng=rng))
+            if new is not None:
+                break
+        if new is None:
+            mesh.phase[c] -= 0.02  # retry a little later (random axis next time)
+            continue
+        mother = int(mesh.track_id[c])
+        mesh.track_id[[c, new]] = [next_track, next_track + 1]
+        mesh.parent_track_id[[c, new]] = mother
+        mesh.birth_time[[c, new]] = mesh.time
+        mesh.cycle_time[[c, new]] = draw_cycles(2)
+        mesh.phase[[c, new]] = 0.0
+        mesh.target_area[[c, new]] = newborn_area
+        nn_after = mesh.n_neighbors()
+        div_rows.append([step, mesh.time, frame_next, mother, next_track,
+                         next_track + 1, int(n_now[c]), int(n_sides[c]),
+                         int(nn_after[c]), int(nn_after[new]), *centre[c]])
+        next_track += 2
+        after_op(mesh, "division")
+    return next_track
+
+
+def _simulation_result(mesh, snapshots, div_rows, t1_rows, t2_rows, config, step,
+                       max_cells) -> SimulationResult:
+    """The :class:`SimulationResult` of a finished run (its event tables and verdict)."""
     success, message = True, f"{step} steps, {mesh.n_cells} cells, {len(snapshots)} frames"
     if max_cells is not None and mesh.n_cells < max_cells:
         success = False
