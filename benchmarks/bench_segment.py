@@ -6,6 +6,7 @@ Targets (issue 2):
   ``cedh`` takes at most 1.5 x the time of one bare ``skimage.segmentation.watershed``
   call on the same image (the reference is measured in the same run, interleaved with
   ours; the best of ``--repeat`` runs of each is kept);
+* the ambiguity layer of the cell table (issue 13) adds at most 10 % to that path;
 * peak memory of streaming a T-frame stack through ``segment_stack`` does not grow with
   T (tracemalloc peak, T = 2 and T = 8 frames generated lazily).
 
@@ -94,12 +95,20 @@ def main(argv=None):
     t_seg, labels = timed(lambda: seg.segment(image))
     t_table, cells = timed(lambda: topology.cell_table(labels))
     t_cedh, _ = timed(lambda: stats.cedh(cells))
+    # the ambiguity layer (issue 13): the cell table with and without it, best of 3 each
+    t_plain = min(timed(lambda: topology.cell_table(labels, ambiguity_contact=0))[0]
+                  for _ in range(3))
+    t_amb = min(timed(lambda: topology.cell_table(labels))[0] for _ in range(3))
+    amb_share = (t_amb - t_plain) / (t_ours - t_amb + t_plain)
     ratio = t_ours / t_ref
     print(f"skimage watershed(image), bare : {t_ref:6.2f} s")
     print(f"segment + cell_table + cedh    : {t_ours:6.2f} s  -> ratio {ratio:.2f} "
           f"(target <= 1.5)")
     print(f"  segment {t_seg:.2f} s, cell_table {t_table:.2f} s, cedh {t_cedh:.3f} s; "
           f"{labels.max()} cells found")
+    print(f"ambiguity layer: cell_table {t_amb:.3f} s with it, {t_plain:.3f} s without "
+          f"-> +{100 * amb_share:.1f} % of the path without it (target <= 10 %); "
+          f"{int(cells.ambiguous_vertex.sum())} cells flagged")
 
     peaks = {t: stack_peak(t) for t in (2, 8)}
     growth = peaks[8] / peaks[2]
@@ -113,6 +122,8 @@ def main(argv=None):
         ("segment_s", t_seg),
         ("cell_table_s", t_table),
         ("cedh_s", t_cedh),
+        ("cell_table_without_ambiguity_s", t_plain),
+        ("ambiguity_share_of_path", amb_share),
         ("cells_found", float(labels.max())),
         ("cells_true", float(truth.max())),
         ("stack_peak_T2_MB", peaks[2]),

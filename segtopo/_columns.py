@@ -13,6 +13,8 @@ AREA = "area"
 PERIMETER = "perimeter"
 N_NEIGHBORS = "n_neighbors"
 IS_BORDER = "is_border"
+AMBIGUOUS_VERTEX = "ambiguous_vertex"
+N_NEIGHBORS_ALT = "n_neighbors_alt"
 TRACK_ID = "track_id"
 PARENT_TRACK_ID = "parent_track_id"
 
@@ -33,6 +35,8 @@ COUNT = "count"
 FRACTION = "fraction"
 CI_LOW = "ci_low"
 CI_HIGH = "ci_high"
+AMB_LOW = "amb_low"
+AMB_HIGH = "amb_high"
 DIVISIONS = "divisions"
 GAINS = "gains"
 LOSSES = "losses"
@@ -42,8 +46,12 @@ A_MINUS = "a_minus"
 CELL_COLUMNS = (FRAME, LABEL, Y, X, AREA, PERIMETER, N_NEIGHBORS, IS_BORDER)
 """Columns every cell table has, in this order (physical-unit columns follow)."""
 
+AMBIGUITY_COLUMNS = (AMBIGUOUS_VERTEX, N_NEIGHBORS_ALT)
+"""Columns a cell table measured from a label image adds after :data:`CELL_COLUMNS`: the
+cell is at a four-cell vertex the pixels do not resolve, and its count the other way."""
+
 PAIR_COLUMNS = (LABEL_A, LABEL_B, CONTACT)
 """Columns of a neighbour-pair table (``label_a < label_b``)."""
 
-CEDH_COLUMNS = (FRAME, N_NEIGHBORS, COUNT, FRACTION, CI_LOW, CI_HIGH)
+CEDH_COLUMNS = (FRAME, N_NEIGHBORS, COUNT, FRACTION, CI_LOW, CI_HIGH, AMB_LOW, AMB_HIGH)
 """Columns of a CEDH table; ``frame`` is -1 for the pooled rows."""

@@ -126,10 +126,26 @@ def cedh(
     Returns
     -------
     DataFrame
-        Columns ``frame``, ``n_neighbors``, ``count``, ``fraction``, ``ci_low``, ``ci_high``:
-        one row per frame and class, then the pooled rows with ``frame = -1``. Pooled
-        intervals treat cell-frames as independent, which is optimistic for a time-lapse
-        (the same cell is counted in several frames).
+        Columns ``frame``, ``n_neighbors``, ``count``, ``fraction``, ``ci_low``, ``ci_high``,
+        ``amb_low``, ``amb_high``: one row per frame and class, then the pooled rows with
+        ``frame = -1``. Pooled intervals treat cell-frames as independent, which is
+        optimistic for a time-lapse (the same cell is counted in several frames).
+        ``amb_low`` / ``amb_high`` is the ambiguity band: the range of the fraction over the
+        resolutions of the ambiguous four-cell vertices (each cell counted as
+        ``n_neighbors`` or ``n_neighbors_alt`` of the cell table), beside the sampling CI;
+        NaN when the table has no ``n_neighbors_alt``.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> cells = pd.DataFrame({"n_neighbors": [5, 6, 6, 7], "n_neighbors_alt": [6, 6, 6, 7],
+    ...                       "is_border": False})
+    >>> t = cedh(cells, classes=(5, 7))
+    >>> t[t.frame == -1][["n_neighbors", "fraction", "amb_low", "amb_high"]]
+       n_neighbors  fraction  amb_low  amb_high
+    3            5      0.25     0.00      0.25
+    4            6      0.50     0.50      0.75
+    5            7      0.25     0.25      0.25
     """
     _require(cells, [C.N_NEIGHBORS, C.IS_BORDER], name="cells")
     data = cells[~cells[C.IS_BORDER].astype(bool)] if interior_only else cells
@@ -152,6 +168,7 @@ def cedh(
     frac = np.where(all_totals[:, None] > 0, frac, np.nan)
     low, high = wilson_interval(all_counts, all_totals[:, None] + 0 * all_counts,
                                 confidence=confidence)
+    amb_low, amb_high = _ambiguity_band(data, f, frame_ids, ns, all_totals)
     return pd.DataFrame(
         {
             C.FRAME: np.repeat(frame_col, ns.size).astype(np.int64),
@@ -160,8 +177,38 @@ def cedh(
             C.FRACTION: frac.ravel(),
             C.CI_LOW: low.ravel(),
             C.CI_HIGH: high.ravel(),
+            C.AMB_LOW: amb_low.ravel(),
+            C.AMB_HIGH: amb_high.ravel(),
         }
     )
+
+
+def _ambiguity_band(data: pd.DataFrame, f, frame_ids, ns, all_totals):
+    """Range of each class fraction over the resolutions of ambiguous vertices.
+
+    Each counted cell is ``n_neighbors`` or ``n_neighbors_alt``: a class fraction is
+    lowest when every cell that may leave the class does, highest when every cell that may
+    join it does. Rows of the pooled frame come last. NaN when the table has no
+    ``n_neighbors_alt`` (the ambiguity is not known).
+    """
+    shape = (frame_ids.size + 1, ns.size)
+    if C.N_NEIGHBORS_ALT not in data.columns:
+        return np.full(shape, np.nan), np.full(shape, np.nan)
+    n = data[C.N_NEIGHBORS].to_numpy().astype(np.int64)
+    alt = data[C.N_NEIGHBORS_ALT].to_numpy().astype(np.int64)
+    lo, hi = np.minimum(n, alt), np.maximum(n, alt)
+    fi = np.searchsorted(frame_ids, f)
+    ks = ns[None, :]
+    sure = np.zeros(shape, np.int64)
+    maybe = np.zeros(shape, np.int64)
+    for counts, hit in ((sure, (lo[:, None] == ks) & (hi[:, None] == ks)),
+                        (maybe, (lo[:, None] <= ks) & (hi[:, None] >= ks))):
+        for j in range(ns.size):
+            counts[:-1, j] = np.bincount(fi[hit[:, j]], minlength=frame_ids.size)
+        counts[-1] = counts[:-1].sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tot = np.where(all_totals > 0, all_totals, np.nan)[:, None]
+        return sure / tot, maybe / tot
 
 
 def lewis_law(cells: pd.DataFrame, *, interior_only: bool = True) -> pd.DataFrame:

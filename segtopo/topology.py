@@ -20,6 +20,7 @@ Everything is vectorised: one pass of array comparisons over the image, then one
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 
 import numpy as np
@@ -81,6 +82,121 @@ def _compact(labels: np.ndarray):
         uniq = np.concatenate([np.zeros(1, uniq.dtype), uniq])
         inv = inv + 1
     return inv.reshape(labels.shape), uniq, len(uniq) - 1
+
+
+def _contact_centres(lab: np.ndarray, short_codes: np.ndarray, top: int):
+    """Mean position of the pixel contacts of each pair in ``short_codes`` (sorted codes).
+
+    The position of a contact is the midpoint of its two pixels (direct contact) or the
+    membrane pixel between them. Only contacts of the listed pairs are gathered.
+    """
+    k = len(short_codes)
+    sy, sx, sn = np.zeros(k), np.zeros(k), np.zeros(k)
+    kinds = (  # first pixel, second pixel, pixel between (or None), (dy, dx) of the centre
+        (lab[:, :-1], lab[:, 1:], None, (0.0, 0.5)),
+        (lab[:-1, :], lab[1:, :], None, (0.5, 0.0)),
+        (lab[:, :-2], lab[:, 2:], lab[:, 1:-1], (0.0, 1.0)),
+        (lab[:-2, :], lab[2:, :], lab[1:-1, :], (1.0, 0.0)),
+    )
+    for p, q, mid, (dy, dx) in kinds:
+        keep = (p != q) & (p > 0) & (q > 0)
+        if mid is not None:
+            keep &= mid == 0
+        at = np.flatnonzero(keep)
+        pa, pb = p.ravel()[at].astype(np.int64), q.ravel()[at].astype(np.int64)
+        code = np.minimum(pa, pb) * (top + 1) + np.maximum(pa, pb)
+        pos = np.clip(np.searchsorted(short_codes, code), 0, k - 1)
+        hit = short_codes[pos] == code
+        idx, at = pos[hit], at[hit]
+        sy += np.bincount(idx, weights=at // p.shape[1] + dy, minlength=k)
+        sx += np.bincount(idx, weights=at % p.shape[1] + dx, minlength=k)
+        sn += np.bincount(idx, minlength=k)
+    sn = np.maximum(sn, 1)
+    return sy / sn, sx / sn
+
+
+def _is_pair(codes: np.ndarray, p: np.ndarray, q: np.ndarray, top: int) -> np.ndarray:
+    """Whether each (p, q) is among the sorted packed pair ``codes`` (vectorised)."""
+    if codes.size == 0:
+        return np.zeros(np.broadcast(p, q).shape, bool)
+    key = np.minimum(p, q).astype(np.int64) * (top + 1) + np.maximum(p, q)
+    pos = np.clip(np.searchsorted(codes, key), 0, len(codes) - 1)
+    return codes[pos] == key
+
+
+_WINDOW = np.arange(-3, 4)  # offsets (px) around a short contact searched for C and D
+
+
+def _ambiguous_pairs(lab: np.ndarray, a: np.ndarray, b: np.ndarray, contact: np.ndarray,
+                     top: int, bg: int, max_contact: int):
+    """The pairs an ambiguous four-cell vertex makes or breaks, from the contact geometry.
+
+    ``a < b`` are the neighbour pairs (compact labels) with their ``contact`` lengths.
+    Two layouts of four cells meeting within a pixel or two are ambiguous:
+
+    * A, B touch by at most ``max_contact`` pixel contacts, and exactly two cells C, D
+      near that contact touch both: the other resolution separates A and B and joins
+      C and D;
+    * four cells meet at one point with no pair across it touching there (a 2 x 2 block
+      of four labels, or four labels around a cross of membrane pixels): either diagonal
+      pair may share the short edge.
+
+    Returns the packed codes of the pairs lost and of the pairs gained under the other
+    resolution (unique, sorted; a pair already in contact is never gained).
+    """
+    h, w = lab.shape
+    codes = np.sort(a.astype(np.int64) * (top + 1) + b)
+    lost, gained = [], []
+    short = contact <= max_contact
+    if short.any():
+        sa, sb = a[short].astype(np.int64), b[short].astype(np.int64)
+        scode = sa * (top + 1) + sb
+        order = np.argsort(scode)
+        sa, sb, scode = sa[order], sb[order], scode[order]
+        cy, cx = _contact_centres(lab, scode, top)
+        ys = np.clip(np.floor(cy).astype(np.int64)[:, None] + _WINDOW, 0, h - 1)
+        xs = np.clip(np.floor(cx).astype(np.int64)[:, None] + _WINDOW, 0, w - 1)
+        near = lab[ys[:, :, None], xs[:, None, :]].reshape(len(sa), -1).astype(np.int64)
+        aa, bb = sa[:, None], sb[:, None]
+        ok = (near > 0) & (near != bg) & (near != aa) & (near != bb)
+        ok &= _is_pair(codes, aa, near, top) & _is_pair(codes, bb, near, top)
+        near = np.sort(np.where(ok, near, 0), axis=1)
+        distinct = (near > 0) & np.concatenate(
+            [np.ones((len(sa), 1), bool), near[:, 1:] != near[:, :-1]], axis=1)
+        four = distinct.sum(1) == 2
+        d = near[four, -1]
+        c = np.where(near[four] < d[:, None], near[four], 0).max(1)
+        lost.append(scode[four])
+        gained.append(c * (top + 1) + d)
+    # four cells at one point: a 2 x 2 block of four labels, or a membrane pixel with
+    # four labels around it; the pairs among them not in contact may join
+    quads = []
+    if h > 1 and w > 1:
+        p, q, r, t = lab[:-1, :-1], lab[:-1, 1:], lab[1:, :-1], lab[1:, 1:]
+        m = (p != q) & (r != t) & (p != r) & (q != t) & (p != t) & (q != r) & (p > 0)
+        m &= (q > 0) & (r > 0) & (t > 0)
+        quads.append(np.stack([p[m], q[m], r[m], t[m]], axis=-1))
+    if h > 2 and w > 2:
+        mem = lab[1:-1, 1:-1] == 0
+        ring = [lab[1 + dy : h - 1 + dy, 1 + dx : w - 1 + dx][mem]
+                for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+        quads.append(np.stack(ring, axis=-1))
+    for q in quads:
+        q = np.sort(q.astype(np.int64), axis=1)
+        if bg > 0:
+            q[q == bg] = 0
+        new = (q > 0) & np.concatenate([np.ones((len(q), 1), bool), q[:, 1:] != q[:, :-1]],
+                                       axis=1)
+        q = q[new.sum(1) == 4]
+        if not len(q):
+            continue
+        q = np.sort(np.where(new[new.sum(1) == 4], q, 0), axis=1)[:, -4:]
+        for i, j in itertools.combinations(range(4), 2):
+            gained.append(q[:, i] * (top + 1) + q[:, j])
+    lost = np.unique(np.concatenate(lost)) if lost else np.zeros(0, np.int64)
+    gained = np.unique(np.concatenate(gained)) if gained else np.zeros(0, np.int64)
+    gained = gained[~_is_pair(codes, gained // (top + 1), gained % (top + 1), top)]
+    return lost, gained
 
 
 def neighbor_pairs(labels, *, background: int = 0, min_contact: int = 1) -> pd.DataFrame:
@@ -189,6 +305,7 @@ def cell_table(
     pixel_size: float | None = None,
     frame: int = 0,
     pairs: pd.DataFrame | None = None,
+    ambiguity_contact: int = 2,
 ) -> pd.DataFrame:
     """Return one row per cell: position, size, number of neighbours and border flag.
 
@@ -208,6 +325,10 @@ def cell_table(
         Value of the ``frame`` column.
     pairs : DataFrame, optional
         Precomputed :func:`neighbor_pairs` of the same labels (saves one pass).
+    ambiguity_contact : int
+        Longest contact (pixel contacts) of two cells at a four-cell vertex that counts as
+        ambiguous (the image does not resolve which opposite pair shares the short edge);
+        0 turns the ambiguity columns off (all False / equal to ``n_neighbors``).
 
     Returns
     -------
@@ -215,7 +336,10 @@ def cell_table(
         Columns ``frame``, ``label``, ``y``, ``x`` (centroid, pixels, array order), ``area``
         (pixels), ``perimeter`` (pixels; Crofton estimate over 4 directions, as
         ``skimage.measure.perimeter_crofton``), ``n_neighbors`` (number of cells in contact,
-        border cells included), ``is_border`` (bool), and with ``pixel_size``: ``y_um``,
+        border cells included), ``is_border`` (bool), ``ambiguous_vertex`` (bool: the cell
+        is at a four-cell vertex whose resolution changes its count, see Notes),
+        ``n_neighbors_alt`` (its count under the other resolution of all its ambiguous
+        vertices; equal to ``n_neighbors`` when there is none), and with ``pixel_size``: ``y_um``,
         ``x_um``, ``area_um2``, ``perimeter_um``. Sorted by label. An image with no cell gives
         an empty table with every column.
 
@@ -223,6 +347,15 @@ def cell_table(
     -----
     Border cells are flagged, never dropped: they keep their place in the neighbour counts
     of interior cells. Filtering happens in :mod:`segtopo.stats`.
+
+    *Ambiguous vertices.* Where four cells meet within a pixel or two, the pixel grid
+    decides almost by chance which opposite pair touches, and that decides a side of each
+    of the four cells. Decided from the contact geometry alone: two cells A, B touching by
+    at most ``ambiguity_contact`` pixel contacts next to exactly two cells C, D touching
+    both (the other resolution separates A, B and joins C, D), and four cells meeting at a
+    point with no pair across it touching (either diagonal pair may join). A cell whose
+    vertices go both ways can keep its count under the other resolution while being
+    flagged.
     """
     labels, background = _prepare(labels, background)
     if pixel_size is not None:
@@ -238,14 +371,14 @@ def cell_table(
     if 0 < bg <= top:
         present[bg] = False
     ids = np.flatnonzero(present)
-    columns = [*C.CELL_COLUMNS] + (
+    columns = [*C.CELL_COLUMNS, *C.AMBIGUITY_COLUMNS] + (
         [C.Y_UM, C.X_UM, C.AREA_UM2, C.PERIMETER_UM] if pixel_size else []
     )
     if ids.size == 0:
         empty = pd.DataFrame({c: pd.Series(dtype=float) for c in columns})
         return empty.astype(
             {C.FRAME: np.int64, C.LABEL: np.int64, C.AREA: np.int64, C.N_NEIGHBORS: np.int64,
-             C.IS_BORDER: bool}
+             C.IS_BORDER: bool, C.AMBIGUOUS_VERTEX: bool, C.N_NEIGHBORS_ALT: np.int64}
         )
     yy, xx = np.indices(lab.shape)
     cy = np.bincount(flat, weights=yy.ravel(), minlength=top + 1)[ids] / area[ids]
@@ -261,6 +394,14 @@ def cell_table(
         a = np.searchsorted(uniq, a)
         b = np.searchsorted(uniq, b)
     n_nb = np.bincount(np.concatenate([a, b]).astype(np.int64), minlength=top + 1)[ids]
+    n_lost = np.zeros(ids.size, np.int64)
+    n_gained = np.zeros(ids.size, np.int64)
+    if ambiguity_contact:
+        lost, gained = _ambiguous_pairs(lab, a, b, pairs[C.CONTACT].to_numpy(), top, bg,
+                                        int(ambiguity_contact))
+        for codes, out in ((lost, n_lost), (gained, n_gained)):
+            ends = np.concatenate([codes // (top + 1), codes % (top + 1)])
+            out += np.bincount(ends, minlength=top + 1)[ids]
     border = np.zeros(top + 1, bool)
     bl = border_labels(labels, background=background, mask=mask)
     border[bl if uniq is None else np.searchsorted(uniq, bl)] = True
@@ -275,6 +416,8 @@ def cell_table(
             C.PERIMETER: perim,
             C.N_NEIGHBORS: n_nb.astype(np.int64),
             C.IS_BORDER: border[ids],
+            C.AMBIGUOUS_VERTEX: (n_lost + n_gained) > 0,
+            C.N_NEIGHBORS_ALT: (n_nb - n_lost + n_gained).astype(np.int64),
         }
     )
     if pixel_size:

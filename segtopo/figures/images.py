@@ -123,7 +123,8 @@ def plot_cedh(
     ----------
     cedh_table : DataFrame
         From :func:`segtopo.stats.cedh` (``frame``, ``n_neighbors``, ``count``, ``fraction``,
-        ``ci_low``, ``ci_high``).
+        ``ci_low``, ``ci_high``; ``amb_low``, ``amb_high`` drawn as a grey bar beside each
+        class when present).
     reference : DataFrame or None
         ``n_neighbors``, ``fraction`` drawn as black markers; by default the published pooled
         CEDH (:data:`segtopo.stats.PUBLISHED_CEDH`).
@@ -152,6 +153,15 @@ def plot_cedh(
            edgecolor="black", linewidth=0.6, alpha=0.85,
            label=f"{label} (N = {total})" if total is not None else label)
     ax.errorbar(n, f, yerr=np.nan_to_num(err), fmt="none", ecolor="black", capsize=3, lw=1)
+    # ambiguity band (issue 13): the range of each fraction over the resolutions of the
+    # ambiguous four-cell vertices, drawn beside the bar when the table has it
+    tallest = np.append(f, 0)
+    if C.AMB_LOW in t.columns and t[C.AMB_LOW].notna().any():
+        lo_a, hi_a = t[C.AMB_LOW].to_numpy(float), t[C.AMB_HIGH].to_numpy(float)
+        ax.bar(n + 0.43, np.nan_to_num(hi_a - lo_a), bottom=np.nan_to_num(lo_a), width=0.14,
+               color="0.55", edgecolor="black", linewidth=0.4,
+               label="range over ambiguous vertices")
+        tallest = np.append(tallest, hi_a)
     if reference is not None:
         ax.plot(reference[C.N_NEIGHBORS], reference[C.FRACTION], "kD", ms=5, mfc="white",
                 label="published (Gibson et al.)")
@@ -162,7 +172,7 @@ def plot_cedh(
     ax.set_xlabel("number of sides n")
     ax.set_ylabel("fraction of cells")
     ax.set_xticks(n)
-    ax.set_ylim(0, max(0.55, float(np.nanmax(np.append(f, 0))) * 1.2))
+    ax.set_ylim(0, max(0.55, float(np.nanmax(tallest)) * 1.2))
     ax.legend(fontsize=8, frameon=False)
     fig.tight_layout()
     return fig
