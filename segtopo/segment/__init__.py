@@ -22,7 +22,8 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    ``sigma = D / 12``; seeds = the h-minima (one per connected blob) or the
    user's seed image; watershed (``skimage.segmentation.watershed``).
 3. *Clean-up*: neighbouring regions whose shared boundary is brighter than
-   the darker-half mean of their interiors by less than ``merge_threshold`` x
+   the mean of their two interior levels (each the mean of its darker half) by
+   less than ``merge_threshold`` x
    the image's median boundary contrast are merged (a cell split by noise),
    and regions smaller than ``min_area`` join the neighbour across their
    weakest boundary.

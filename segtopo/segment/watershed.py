@@ -152,7 +152,11 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
     interior = np.bincount(flat_l[below], flat_f[below], minlength=top + 1) / np.maximum(
         np.bincount(flat_l[below], minlength=top + 1), 1
     )
-    contrast = boundary - np.maximum(interior[pa], interior[pb])
+    # against the mean of the two sides: a blurred membrane fills a small cell, whose
+    # interior then reads nearly as bright as its boundary; the brighter side (the
+    # rule before) merged small cells into their neighbours at blur >= D / 10 (family
+    # benchmark: blur sigma 2 px at D = 20, F1 0.982 -> 0.990; 3 px 0.938 -> 0.956)
+    contrast = boundary - 0.5 * (interior[pa] + interior[pb])
     # relative to the typical boundary of this image: most boundaries are real, so the
     # median contrast is that of a real membrane, whatever the smoothing and the stain
     typical = float(np.median(contrast)) if len(contrast) else 0.0
