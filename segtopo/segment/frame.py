@@ -26,6 +26,7 @@ from segtopo.segment.slivers import _split_edge_slivers
 from segtopo.segment.vertices import _resolve_vertices
 from segtopo.segment.watershed import (
     _FINE_REL,
+    _contrast_to_noise,
     _add_lines,
     _auto_seeds,
     _band_watershed,
@@ -40,7 +41,9 @@ from segtopo.segment.watershed import (
     _ridge_map,
 )
 
-_SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL
+_SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL on clean images ...
+_SMOOTH_REL_NOISY = 10  # ... and diameter / _SMOOTH_REL_NOISY on noisy ones:
+_CNR_NOISY, _CNR_CLEAN = 6.0, 10.0  # contrast-to-noise ratios of the two ends (linear between)
 
 
 def segment(
@@ -197,7 +200,10 @@ def _segment_image(
         )
     diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
     diameter = float(max(diameter, 3.0))
-    sigma = smoothing if smoothing is not None else max(0.7, diameter / _SMOOTH_REL)
+    if smoothing is None:
+        sigma = max(0.7, diameter / _smoothing_rel(_contrast_to_noise(f, diameter)))
+    else:
+        sigma = smoothing
     if min_area is None:
         min_area = 0.1 * np.pi * diameter**2 / 4.0
     return _segment(
@@ -215,6 +221,17 @@ def _segment_image(
         vertices=resolve_vertices,
         slivers=edge_slivers and seeds is None,
     )
+
+
+def _smoothing_rel(cnr: float) -> float:
+    """Cell diameters per smoothing sigma of the coarse pass, from the contrast-to-noise ratio.
+
+    Noisy images need more smoothing before the h-minima, or noise splits cells; clean
+    ones less, or small cells among large ones merge. Chosen on the family benchmark and
+    the embryo frames together (``benchmarks/bench_segment_family.py``, README).
+    """
+    t = np.clip((cnr - _CNR_NOISY) / (_CNR_CLEAN - _CNR_NOISY), 0.0, 1.0)
+    return float(_SMOOTH_REL_NOISY + t * (_SMOOTH_REL - _SMOOTH_REL_NOISY))
 
 
 def _segment(

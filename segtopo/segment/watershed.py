@@ -31,6 +31,29 @@ def _flatten(f: np.ndarray, diameter: float) -> np.ndarray:
     return g
 
 
+_CNR_CROP = 512  # the contrast-to-noise ratio is measured on at most a central crop this big
+
+
+def _contrast_to_noise(f: np.ndarray, diameter: float) -> float:
+    """Membrane contrast over pixel noise of an image, measured in its flattened form.
+
+    On a central crop: the noise is the robust spread of the flattened image minus its
+    3 x 3 mean over the darker 40 % of pixels (cytoplasm, where the signal is smooth),
+    the contrast is its 95th percentile (membrane) minus its median. It reads 5-6 on
+    synthetic images of SNR 2-4 (the flattening caps it there), 8.8 at SNR 8, 15 at
+    SNR 16, 14 on the embryo frames and 20-100 on the wing-disc movies.
+    """
+    h, w = f.shape
+    y0, x0 = max(0, (h - _CNR_CROP) // 2), max(0, (w - _CNR_CROP) // 2)
+    crop = f[y0 : y0 + _CNR_CROP, x0 : x0 + _CNR_CROP]
+    fn = _flatten(crop, diameter)
+    low = fn < np.percentile(fn, 40)
+    r = (fn - cv2.blur(fn, (3, 3)))[low]
+    noise = 1.4826 * float(np.median(np.abs(r - np.median(r)))) / np.sqrt(8 / 9)
+    contrast = float(np.percentile(fn, 95) - np.median(fn))
+    return contrast / noise if noise > 0 else np.inf
+
+
 def _coarse_factor(diameter: float) -> int:
     """Block size of the coarse grid: cells are 10-20 coarse pixels across (at most 4)."""
     return int(max(1, min(4, diameter // _COARSE_CELL)))
