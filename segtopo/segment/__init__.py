@@ -19,8 +19,13 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    contrast; ``h`` and ``merge_threshold`` are in these units.
 2. *Coarse pass* on a grid where cells are 10-20 pixels across (blocks of
    ``k = D // 10`` pixels, 1 <= k <= 4): Gaussian smoothing of
-   ``sigma = D / 12``; seeds = the h-minima (one per connected blob) or the
-   user's seed image; watershed (``skimage.segmentation.watershed``).
+   ``sigma = D / 12`` on clean images and ``D / 10`` on noisy ones (linear in
+   the measured contrast-to-noise ratio between 6 and 10; the embryo frames read
+   14, synthetic images of SNR 2-4 read 5-6); seeds = the h-minima (one per
+   connected blob) or the user's seed image; watershed
+   (``skimage.segmentation.watershed``). Measured on the imaging-condition
+   family (``benchmarks/bench_segment_family.py``): SNR 2 F1 0.943 -> 0.982,
+   10-px cells 0.942 -> 0.967, with the embryo frames unchanged.
 3. *Clean-up*: neighbouring regions whose shared boundary is brighter than
    the mean of their two interior levels (each the mean of its darker half) by
    less than ``merge_threshold`` x
