@@ -14,7 +14,11 @@ from segtopo import _columns as C
 
 
 def cedh_series(cedh_table: pd.DataFrame, frame: int = -1) -> dict:
-    """Bars of a CEDH: ``n``, ``f``, ``err`` (2, K) below / above, ``total`` (or None)."""
+    """Bars of a CEDH: ``n``, ``f``, ``err`` (2, K) below / above, ``total`` (or None).
+
+    ``amb`` is ``(amb_low, amb_high)``, the range of each fraction over the resolutions of
+    ambiguous vertices, or None when the table has no such band.
+    """
     t = cedh_table
     if C.FRAME in t.columns:
         t = t[t[C.FRAME] == frame]
@@ -23,7 +27,10 @@ def cedh_series(cedh_table: pd.DataFrame, frame: int = -1) -> dict:
     err = np.clip(np.vstack([f - t[C.CI_LOW].to_numpy(float), t[C.CI_HIGH].to_numpy(float) - f]),
                   0, None)
     total = int(t[C.COUNT].sum()) if C.COUNT in t.columns else None
-    return {"n": n, "f": f, "err": np.nan_to_num(err), "total": total}
+    amb = None
+    if C.AMB_LOW in t.columns and t[C.AMB_LOW].notna().any():
+        amb = (t[C.AMB_LOW].to_numpy(float), t[C.AMB_HIGH].to_numpy(float))
+    return {"n": n, "f": f, "err": np.nan_to_num(err), "total": total, "amb": amb}
 
 
 def per_frame(rate):

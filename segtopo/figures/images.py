@@ -111,7 +111,8 @@ def plot_cedh(
     ----------
     cedh_table : DataFrame
         From :func:`segtopo.stats.cedh` (``frame``, ``n_neighbors``, ``count``, ``fraction``,
-        ``ci_low``, ``ci_high``).
+        ``ci_low``, ``ci_high``; ``amb_low``, ``amb_high`` drawn as a grey bar beside each
+        class when present).
     reference : DataFrame or None
         ``n_neighbors``, ``fraction`` drawn as black markers; by default the published pooled
         CEDH (:data:`segtopo.stats.PUBLISHED_CEDH`).
@@ -139,6 +140,15 @@ def plot_cedh(
                    for c in dict.fromkeys(colours))
     handles = [swatch]
     names = [f"{label} (N = {total})" if total is not None else label]
+    # ambiguity band (issue 13): the range of each fraction over the resolutions of the
+    # ambiguous four-cell vertices, drawn beside the bar when the table has it
+    tallest = np.append(f + err[1], 0)
+    if bars["amb"] is not None:
+        lo_a, hi_a = bars["amb"]
+        handles.append(ax.bar(n + 0.43, np.nan_to_num(hi_a - lo_a), bottom=np.nan_to_num(lo_a),
+                              width=0.14, color="0.55", edgecolor="black", linewidth=0.4))
+        names.append("range over ambiguous vertices")
+        tallest = np.append(tallest, hi_a)
     if reference is not None:
         handles += ax.plot(reference[C.N_NEIGHBORS], reference[C.FRACTION], "kD", ms=5,
                            mfc="white")
@@ -151,7 +161,7 @@ def plot_cedh(
     ax.set_xlabel("number of neighbours n")
     ax.set_ylabel("fraction of cells")
     ax.set_xticks(n)
-    ax.set_ylim(0, max(0.55, float(np.nanmax(np.append(f + err[1], 0))) * 1.1))
+    ax.set_ylim(0, max(0.55, float(np.nanmax(tallest)) * 1.1))
     # the legend beside the axes (above them in a panel), never over the bars or lines
     where = ({"loc": "upper left", "bbox_to_anchor": (1.02, 1.0)} if own else
              {"loc": "lower left", "bbox_to_anchor": (0.0, 1.01), "ncol": 2})

@@ -129,6 +129,16 @@ class _Chart:
             self.draw.rectangle([xa, min(ya, yb), xb, max(ya, yb)], fill=c, outline=(0, 0, 0),
                                 width=_SS)
 
+    def ranges(self, x, lo, hi, width, colour) -> None:
+        """Boxes from ``lo`` to ``hi`` centred on ``x`` (e.g. a range over resolutions)."""
+        for xi, a, b in zip(x, lo, hi, strict=True):
+            if not (np.isfinite(a) and np.isfinite(b)):
+                continue
+            xa, xb = float(self.x(xi - width / 2)), float(self.x(xi + width / 2))
+            ya, yb = float(self.y(min(b, self.ylim[1]))), float(self.y(max(a, self.ylim[0])))
+            self.draw.rectangle([xa, min(ya, yb), xb, max(ya, yb) + _SS], fill=colour,
+                                outline=(0, 0, 0), width=_SS)
+
     def errorbars(self, x, y, below, above, colour, cap=4) -> None:
         for xi, yi, b, a in zip(x, y, below, above, strict=True):
             xx = float(self.x(xi))
@@ -256,15 +266,21 @@ def save_cedh_chart(path, cedh_table: pd.DataFrame, *, label: str = "this data",
     reference = stats.PUBLISHED_CEDH if reference is None else reference
     bars = cedh_series(cedh_table, frame)
     n, f, err, total = bars["n"], bars["f"], bars["err"], bars["total"]
-    top = max(0.55, float(np.nanmax(np.append(f + err[1], 0))) * 1.1)
+    amb = bars["amb"]
+    tallest = np.append(f + err[1], 0) if amb is None else np.concatenate([f + err[1], amb[1]])
+    top = max(0.55, float(np.nanmax(tallest)) * 1.1)
+    amb_name = "range over ambiguous vertices"
     names = [f"{label} (N = {total})" if total is not None else label,
-             "published (Gibson et al.)", *list(models or {})]
+             "published (Gibson et al.)", *list(models or {}), *([amb_name] if amb else [])]
     chart = _Chart(xlim=(float(n.min()) - 0.6, float(n.max()) + 0.6) if len(n) else (3, 10),
                    ylim=(0.0, top), legend_width=_legend_width(names))
     colours = [_rgb255(POLYGON_COLORS.get(int(k), OTHER_COLOR)) for k in n]
     chart.bars(n, f, 0.7, colours)
     chart.errorbars(n, f, err[0], err[1], (0, 0, 0))
     entries = [("swatches", list(dict.fromkeys(colours)), names[0])]
+    if amb is not None:  # issue 13: each fraction's range over ambiguous-vertex resolutions
+        chart.ranges(n + 0.43, amb[0], amb[1], 0.14, (140, 140, 140))
+        entries.append(("swatches", [(140, 140, 140)], amb_name))
     chart.markers(reference[C.N_NEIGHBORS], reference[C.FRACTION], "D", (0, 0, 0), size=4,
                   fill=(255, 255, 255))
     entries.append(("marker:D", (0, 0, 0), names[1]))
