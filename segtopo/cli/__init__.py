@@ -18,7 +18,7 @@ from segtopo import __version__
 from segtopo._validate import InputError
 
 # subcommand modules, in the order ``segtopo --help`` lists them
-_COMMAND_MODULES = ("images", "track", "model", "simulate", "run")
+_COMMAND_MODULES = ("images", "track", "model", "simulate", "run", "view")
 
 
 @contextlib.contextmanager

@@ -1,0 +1,57 @@
+"""``segtopo view``: open an output folder in napari, with the review-and-correct widget."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+from segtopo._validate import InputError
+
+
+def register(sub) -> None:
+    """Add the ``view`` subcommand."""
+    p = sub.add_parser(
+        "view",
+        help="open an output folder in napari to review and correct it",
+        description="Open OUTDIR (a stack's folder of 'segtopo run' / 'segtopo track', or a "
+        "whole run) in napari: raw image, labels, polygon classes, divisions and T1 points, "
+        "and the segtopo dock widget (segment, paint and apply corrections, suspects). "
+        "Needs the napari extra: pip install 'segtopo[napari]'.",
+    )
+    p.add_argument("outdir", type=Path, metavar="OUTDIR", help="output folder")
+    p.set_defaults(func=_view)
+
+
+def open_viewer(outdir, *, show: bool = True):
+    """A napari viewer with ``outdir`` opened and the segtopo dock widget; returns it."""
+    import napari
+
+    from segtopo.napari_plugin._widget import ReviewWidget
+
+    viewer = napari.Viewer(title=f"segtopo - {outdir}", show=show)
+    viewer.open(str(outdir), plugin="segtopo")
+    viewer.window.add_dock_widget(ReviewWidget(viewer), name="segtopo", area="right")
+    return viewer
+
+
+def _view(args) -> int:
+    from segtopo.napari_plugin._folder import find_stacks
+
+    find_stacks(args.outdir)  # a bad folder is a one-line error before napari starts
+    try:
+        ok = importlib.util.find_spec("napari") is not None
+    except (ImportError, ValueError):
+        ok = False
+    if ok:
+        try:
+            import napari  # noqa: F401
+        except ImportError:
+            ok = False
+    if not ok:
+        raise InputError("napari is not installed; install the viewer with "
+                         "pip install 'segtopo[napari]'")
+    import napari
+
+    open_viewer(args.outdir)
+    napari.run()
+    return 0
