@@ -222,7 +222,9 @@ def layer_data(folder, *, prefix: str = "", visible: bool = True) -> list[tuple]
         layers.append((class_image(labels, cells),
                        {"name": f"{prefix}classes", "opacity": 0.55, "rgb": True,
                         "visible": visible, "metadata": dict(meta)}, "image"))
-    layers.append((labels, {"name": f"{prefix}labels", "opacity": 0.35, "visible": visible,
+    # the labels start hidden under the classes layer (which draws the outlines); the dock
+    # widget corrects them and redraws the classes of the frames it changes
+    layers.append((labels, {"name": f"{prefix}labels", "opacity": 0.5, "visible": False,
                             "metadata": dict(meta)}, "labels"))
     size = max(4.0, 0.6 * _diameter(cells))
     divisions = read_table(folder, "divisions.csv")

@@ -87,6 +87,8 @@ class ReviewWidget(Container):
                      self.new_correction_button, self.mark, self.carry, self.apply_button,
                      self.save_button, self.find_button, self.previous_button,
                      self.next_button, self.suspect_info, self.status])
+        for lab in (self.suspect_info, self.status):
+            lab.native.setWordWrap(True)
         self.suspects = pd.DataFrame()
         self.current = -1
         self._extra_params: dict = {}
@@ -261,10 +263,30 @@ class ReviewWidget(Container):
             self._applied[f] = key
             done.append(f)
         labels.refresh()
+        self._redraw_classes(labels, done)
         where = "" if t is None else f" in frame(s) {', '.join(map(str, done))}"
         self._say(f"applied{where}: {before} -> {after} cells" if done
                   else "nothing new to apply (paint marks first)")
         return before, after
+
+    def _redraw_classes(self, labels, frames):
+        """Recompute the polygon classes of the corrected frames in the ``classes`` layer."""
+        from segtopo import topology
+
+        name = labels.name[: -len("labels")] + "classes"
+        if not frames or not labels.name.endswith("labels") or name not in self.viewer.layers:
+            return
+        layer = self.viewer.layers[name]
+        if layer.data.shape[:-1] != labels.data.shape:
+            return
+        for f in frames:
+            lab = labels.data if f is None else labels.data[f]
+            rgba = _folder.class_image(lab, topology.cell_table(lab))
+            if f is None:
+                layer.data[...] = rgba
+            else:
+                layer.data[f] = rgba
+        layer.refresh()
 
     def save_correction(self, _event=None) -> Path:
         """Write the correction mask next to the image as ``<stem>_correction.tif``."""
