@@ -1,6 +1,7 @@
 """The correction session of the README, replayed in a real napari window; writes the screenshot.
 
-    cp ../shared/data/wing_disc_16bit_timelapse/derived_ProjIm_TYX.tif movie/  # the mask is saved beside it
+    mkdir movie && cp ../shared/data/wing_disc_16bit_timelapse/derived_ProjIm_TYX.tif movie/
+    # (the correction mask is saved beside the movie: never into ../shared/data)
     segtopo run movie/derived_ProjIm_TYX.tif -o wing
     xvfb-run -a -s "-screen 0 1400x900x24" python docs/napari_session.py wing
 
@@ -15,14 +16,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from napari.settings import get_settings
 from qtpy.QtWidgets import QApplication
 from skimage.draw import line
 
 from segtopo.cli.view import open_viewer
 from segtopo.napari_plugin._correct import _shared_edge
 from segtopo.napari_plugin._widget import camera
-
-from napari.settings import get_settings
 
 get_settings().application.gui_notification_level = "none"  # no toasts in the picture
 out = Path(sys.argv[1])

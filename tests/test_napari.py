@@ -382,3 +382,17 @@ def test_marks_are_carried_to_later_frames_and_applied_there(viewer, run_dir):
     for f in (5, 6, 7):  # a merge stays one merge; a mark is dropped where a cell is lost
         n_after, n_before = (len(np.unique(x[f][x[f] > 0])) for x in (after, before))
         assert n_after == n_before - (1 if carried[f].any() else 0), f"frame {f}"
+
+
+def test_segtopo_view_opens_the_folder_with_the_dock_widget(run_dir, request):
+    _display_or_skip()
+    request.getfixturevalue("qtbot")
+    from segtopo.cli.view import open_viewer
+
+    v = open_viewer(run_dir / "timelapse", show=False)
+    try:
+        assert {"raw", "classes", "labels", "divisions", "T1"} <= {ly.name for ly in v.layers}
+        w = v.window.dock_widgets["segtopo"]
+        assert w.labels_layer.value == "labels" and w.image_layer.value == "raw"
+    finally:
+        v.close()

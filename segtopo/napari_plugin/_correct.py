@@ -161,8 +161,10 @@ def _successors(lab_a, lab_b, cells, dy: int, dx: int) -> np.ndarray:
 
 
 def _shared_edge(lab: np.ndarray, cells) -> np.ndarray:
-    """Pixels of ``cells`` 4-adjacent to another of ``cells`` (the membrane between them),
-    away from any other cell."""
+    """Pixels of ``cells`` 4-adjacent to another of them, away from any other cell.
+
+    That is the membrane between the cells, where an erase stroke merges only them.
+    """
     inset = np.isin(lab, cells)
     edge = np.zeros(lab.shape, bool)
     dh = inset[:, 1:] & inset[:, :-1] & (lab[:, 1:] != lab[:, :-1])

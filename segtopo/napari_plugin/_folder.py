@@ -194,7 +194,7 @@ def t1_points(t1: pd.DataFrame, tracks: pd.DataFrame) -> np.ndarray:
 
 
 def layer_data(folder, *, prefix: str = "", visible: bool = True) -> list[tuple]:
-    """napari layer-data tuples for one stack folder.
+    """Napari layer-data tuples for one stack folder.
 
     Layers (their names start with ``prefix``): ``raw`` (image, when the manifest names
     it), ``labels`` (the labels as written), ``classes`` (RGBA polygon classes, border

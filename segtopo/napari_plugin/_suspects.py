@@ -53,7 +53,8 @@ def division_suspects(divisions: pd.DataFrame, *, min_confidence: float = 0.5) -
         why = [f"division of track {p} (confidence {c:.2f})"
                for p, c in zip(d["parent_track_id"], conf, strict=True)]
     else:
-        border = _as_bool(d["mother_is_border"]) if "mother_is_border" in d else np.zeros(len(d), bool)
+        border = (_as_bool(d["mother_is_border"]) if "mother_is_border" in d
+                  else np.zeros(len(d), bool))
         score = border.astype(float)
         why = [f"division of track {p}" + (" (mother cut by the image edge)" if b else "")
                for p, b in zip(d["parent_track_id"], border, strict=True)]

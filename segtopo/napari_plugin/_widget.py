@@ -40,15 +40,10 @@ MARK_COLORS = {0: (0, 0, 0, 0), 1: (1.0, 1.0, 1.0, 1.0), 2: (1.0, 0.2, 0.2, 1.0)
 
 def correction_path(source) -> Path:
     """Where the correction mask of the image ``source`` is saved: ``<stem>_correction.tif``."""
+    from segtopo.pipeline.plan import _stem  # the scene's {stem}: one definition
+
     p = Path(source)
-    name = p.name
-    for suf in (".ome.tiff", ".ome.tif", ".tiff", ".tif", ".png"):
-        if name.lower().endswith(suf):
-            name = name[: -len(suf)]
-            break
-    else:
-        name = p.stem
-    return p.with_name(f"{name}_correction.tif")
+    return p.with_name(f"{_stem(p)}_correction.tif")
 
 
 def camera(viewer):
