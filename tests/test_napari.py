@@ -250,6 +250,15 @@ def test_view_without_napari_says_how_to_install_it(run_dir):
     assert "pip install 'segtopo[napari]'" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_view_without_a_display_is_a_one_line_error(run_dir):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}
+    r = subprocess.run([sys.executable, "-m", "segtopo", "view", str(run_dir)], env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "no display" in r.stderr and "xvfb-run" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_view_of_a_folder_without_outputs_is_a_one_line_error(tmp_path, capsys):
     assert main(["view", str(tmp_path)]) == 2
     err = capsys.readouterr().err

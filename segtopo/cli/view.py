@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib.util
+import os
+import sys
 from pathlib import Path
 
 from segtopo._validate import InputError
@@ -50,6 +52,10 @@ def _view(args) -> int:
     if not ok:
         raise InputError("napari is not installed; install the viewer with "
                          "pip install 'segtopo[napari]'")
+    if (sys.platform.startswith("linux") and not os.environ.get("QT_QPA_PLATFORM")
+            and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))):
+        raise InputError("no display to open a window on (DISPLAY is not set); run segtopo "
+                         "view on a desktop, over ssh -X, or under xvfb-run")
     import napari
 
     open_viewer(args.outdir)
