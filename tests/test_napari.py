@@ -32,14 +32,23 @@ CORR = SAMPLES / "correction_example"
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    """A whole run: the sample time-lapse and the correction example, one folder each."""
-    tmp = tmp_path_factory.mktemp("napari_run")
+    """``segtopo run movie.tif -o OUTDIR`` on the sample time-lapse: the stack's files in OUTDIR."""
+    out = tmp_path_factory.mktemp("napari_run") / "out"
+    movie = SAMPLES / "timelapse" / "membrane.tif"
+    assert main(["run", str(movie), "-o", str(out), "--quiet", "--workers", "1"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def whole_run(tmp_path_factory):
+    """A run of two single images (a raw one and a Tissue Analyzer one): a folder each."""
+    tmp = tmp_path_factory.mktemp("napari_batch")
     scene = tmp / "scene.toml"
     scene.write_text(
         '[scene]\nskip = ["figures"]\n'
-        f'[[inputs]]\npath = "{SAMPLES / "timelapse" / "membrane.tif"}"\nkind = "raw"\n'
-        f'name = "timelapse"\n[[inputs]]\npath = "{CORR / "raw.tif"}"\nkind = "raw"\n'
-        'name = "single"\n')
+        f'[[inputs]]\npath = "{CORR / "raw.tif"}"\nkind = "raw"\nname = "single"\n'
+        f'[[inputs]]\npath = "{SAMPLES / "hand_corrected"}"\nkind = "tissue_analyzer"\n'
+        'name = "hand"\n')
     out = tmp / "out"
     assert main(["run", str(scene), "-o", str(out), "--quiet", "--workers", "1"]) == 0
     return out
@@ -54,7 +63,7 @@ def model():
 
 
 def test_reader_gives_labels_as_on_disk_and_one_point_per_division(run_dir, model):
-    folder = run_dir / "timelapse"
+    folder = run_dir
     viewer = model()
     viewer.open(str(folder), plugin="segtopo")
     names = [ly.name for ly in viewer.layers]
@@ -79,7 +88,7 @@ def test_class_layer_colours_cells_by_class_dims_border_cells_and_draws_outlines
                                                                                  model):
     from segtopo.figures.images import POLYGON_COLORS
 
-    folder = run_dir / "timelapse"
+    folder = run_dir
     viewer = model()
     viewer.open(str(folder), plugin="segtopo")
     rgba = viewer.layers["classes"].data
@@ -99,13 +108,17 @@ def test_class_layer_colours_cells_by_class_dims_border_cells_and_draws_outlines
     assert np.all(rgba[0][outline][:, :3] == 20)  # dark outline
 
 
-def test_reader_opens_a_whole_run_and_a_track_folder(run_dir, model, tmp_path):
+def test_reader_opens_a_whole_run_and_a_track_folder(whole_run, model, tmp_path):
     viewer = model()
-    viewer.open(str(run_dir), plugin="segtopo")
+    viewer.open(str(whole_run), plugin="segtopo")
     names = [ly.name for ly in viewer.layers]
-    assert "single labels" in names and "timelapse labels" in names
+    assert {"single raw", "single labels", "hand labels", "hand classes"} <= set(names)
+    assert "hand raw" not in names  # a hand-corrected skeleton has no raw image
     assert np.array_equal(viewer.layers["single labels"].data,
-                          tifffile.imread(run_dir / "single" / "labels.tif"))
+                          tifffile.imread(whole_run / "single" / "labels.tif"))
+    assert viewer.layers["single labels"].visible is False  # under the classes
+    # stacks in natural order; after the first they start hidden
+    assert viewer.layers["hand classes"].visible and not viewer.layers["single classes"].visible
     # 'segtopo track' writes CTC masks and tables, no labels.tif
     out = tmp_path / "tracked"
     assert main(["track", str(SAMPLES / "timelapse" / "labels.tif"), "-o", str(out),
@@ -344,13 +357,13 @@ def test_dock_widget_segments_an_image_with_segtopo(viewer):
 
 
 def test_suspects_step_through_frames_and_centre_the_view(viewer, run_dir):
-    viewer.open(str(run_dir / "timelapse"), plugin="segtopo")
+    viewer.open(str(run_dir), plugin="segtopo")
     w = _widget(viewer)
     w.labels_layer.value = "labels"
     w.find_button.native.click()
     s = w.suspects
     assert len(s) > 0 and len(viewer.layers["suspects"].data) == len(s)
-    assert (s["kind"] == "division").sum() == len(pd.read_csv(run_dir / "timelapse"
+    assert (s["kind"] == "division").sum() == len(pd.read_csv(run_dir
                                                               / "divisions.csv"))
     for i in (0, 1):
         w.next_button.native.click()
@@ -364,13 +377,13 @@ def test_suspects_step_through_frames_and_centre_the_view(viewer, run_dir):
 
 
 def test_marks_are_carried_to_later_frames_and_applied_there(viewer, run_dir):
-    viewer.open(str(run_dir / "timelapse"), plugin="segtopo")
+    viewer.open(str(run_dir), plugin="segtopo")
     w = _widget(viewer)
     w.image_layer.value, w.labels_layer.value = "raw", "labels"
     labels = viewer.layers["labels"]
     before = labels.data.copy()
     # merge two interior neighbours of frame 5 with an erase stroke across their edge
-    cells = pd.read_csv(run_dir / "timelapse" / "cells.csv")
+    cells = pd.read_csv(run_dir / "cells.csv")
     c = cells[(cells.frame == 5) & ~cells.is_border].iloc[len(cells) // 40]
     lab5 = before[5]
     cy, cx = int(round(c.y)), int(round(c.x))
@@ -398,7 +411,7 @@ def test_segtopo_view_opens_the_folder_with_the_dock_widget(run_dir, request):
     request.getfixturevalue("qtbot")
     from segtopo.cli.view import open_viewer
 
-    v = open_viewer(run_dir / "timelapse", show=False)
+    v = open_viewer(run_dir, show=False)
     try:
         assert {"raw", "classes", "labels", "divisions", "T1"} <= {ly.name for ly in v.layers}
         w = v.window.dock_widgets["segtopo"]

@@ -42,13 +42,8 @@ def _view(args) -> int:
     find_stacks(args.outdir)  # a bad folder is a one-line error before napari starts
     try:
         ok = importlib.util.find_spec("napari") is not None
-    except (ImportError, ValueError):
+    except (ImportError, ValueError):  # a broken or blocked installation
         ok = False
-    if ok:
-        try:
-            import napari  # noqa: F401
-        except ImportError:
-            ok = False
     if not ok:
         raise InputError("napari is not installed; install the viewer with "
                          "pip install 'segtopo[napari]'")
@@ -56,7 +51,11 @@ def _view(args) -> int:
             and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))):
         raise InputError("no display to open a window on (DISPLAY is not set); run segtopo "
                          "view on a desktop, over ssh -X, or under xvfb-run")
-    import napari
+    try:
+        import napari
+    except ImportError as exc:
+        raise InputError(f"napari does not import ({exc}); reinstall the viewer with "
+                         "pip install 'segtopo[napari]'") from None
 
     open_viewer(args.outdir)
     napari.run()
