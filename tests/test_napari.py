@@ -344,7 +344,7 @@ def test_dock_widget_applies_the_correction_example_and_saves_the_mask(viewer, t
     assert plan_batch(scene).stacks[0].correction == str(saved)
 
 
-def test_dock_widget_segments_an_image_with_segtopo(viewer):
+def test_dock_widget_segments_an_image_and_a_stack_with_segtopo(viewer):
     from segtopo import segment
 
     raw = tifffile.imread(CORR / "raw.tif")
@@ -354,6 +354,12 @@ def test_dock_widget_segments_an_image_with_segtopo(viewer):
     w.segment_button.native.click()
     assert np.array_equal(viewer.layers["raw labels"].data, segment.segment(raw))
     assert w.labels_layer.value == "raw labels"
+    movie = tifffile.imread(SAMPLES / "timelapse" / "membrane.tif")[:3]  # a stack: in time
+    viewer.add_image(movie, name="movie")
+    w.image_layer.value = "movie"
+    w.segment_button.native.click()
+    assert np.array_equal(viewer.layers["movie labels"].data,
+                          np.stack(list(segment.segment_stack(movie))))
 
 
 def test_suspects_step_through_frames_and_centre_the_view(viewer, run_dir):
