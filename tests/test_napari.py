@@ -130,6 +130,22 @@ def test_reader_opens_a_whole_run_and_a_track_folder(whole_run, model, tmp_path)
     assert len(viewer.layers["divisions"].data) == len(pd.read_csv(out / "divisions.csv"))
 
 
+def test_unconfirmed_divisions_are_drawn_grey(run_dir, model, tmp_path):
+    from segtopo.napari_plugin._folder import DIVISION_COLOR, UNCONFIRMED_COLOR
+
+    folder = tmp_path / "copy"
+    shutil.copytree(run_dir, folder, ignore=shutil.ignore_patterns("*.png", "report.html"))
+    div = pd.read_csv(folder / "divisions.csv")
+    div["confirmed"] = np.arange(len(div)) % 2 == 0
+    div.to_csv(folder / "divisions.csv", index=False)
+    viewer = model()
+    viewer.open(str(folder), plugin="segtopo")
+    face = viewer.layers["divisions"].face_color
+    np.testing.assert_allclose(face[0], DIVISION_COLOR)
+    np.testing.assert_allclose(face[1], UNCONFIRMED_COLOR)
+    assert len(face) == len(div)
+
+
 def test_reader_declines_what_is_not_an_output_folder(tmp_path):
     assert _reader.get_reader(str(tmp_path)) is None
     assert _reader.get_reader(str(CORR / "raw.tif")) is None

@@ -22,6 +22,10 @@ from segtopo import _columns as C
 from segtopo._validate import InputError
 
 LABEL_FILE = "labels.tif"
+DIVISION_COLOR = (1.0, 0.0, 1.0, 1.0)
+"""Face colour of a division point (magenta)."""
+UNCONFIRMED_COLOR = (0.6, 0.6, 0.6, 1.0)
+"""Face colour of a division that ``divisions.csv`` marks as not ``confirmed``."""
 _CTC_MASK = re.compile(r"^mask(\d+)\.tif$")
 
 
@@ -231,9 +235,14 @@ def layer_data(folder, *, prefix: str = "", visible: bool = True) -> list[tuple]
     tracks = read_table(folder, "tracks.csv")
     if divisions is not None:
         pts = divisions[[C.FRAME, C.Y, C.X]].to_numpy(float).reshape(-1, 3)
+        face = np.tile(DIVISION_COLOR, (len(divisions), 1))
+        if "confirmed" in divisions:  # the tracker's unconfirmed divisions are drawn grey
+            from segtopo.napari_plugin._suspects import _as_bool
+
+            face[~_as_bool(divisions["confirmed"])] = UNCONFIRMED_COLOR
         layers.append((pts if labels.ndim == 3 else pts[:, 1:],
                        {"name": f"{prefix}divisions", "features": divisions, "size": size,
-                        "symbol": "star", "face_color": "magenta", "border_color": "white",
+                        "symbol": "star", "face_color": face, "border_color": "white",
                         "visible": visible, "metadata": dict(meta)}, "points"))
     t1 = read_table(folder, "t1.csv")
     if t1 is not None and tracks is not None:
