@@ -170,3 +170,79 @@ def test_real_embryo_metadata(shared_data):
     z = io.image_info(shared_data / "wing_disc_8bit/test_image.tif")
     assert z.axes == "ZYX" and z.n_frames == 1
     assert io.read_image(shared_data / "wing_disc_8bit/test_image.tif").shape == (199, 206)
+
+
+def _interior_counts_after_round_trip(tmp_path, labels, background=0):
+    """(before, after) neighbour counts of every interior cell, matched by overlap."""
+    from segtopo import topology
+
+    io.write_tissue_analyzer(tmp_path, "img", labels, background=background)
+    sk = tifffile.imread(tmp_path / "img" / "handCorrection.tif")
+    back = io.read_tissue_analyzer(tmp_path / "img")
+    before = topology.cell_table(labels, background=background)
+    after = topology.cell_table(back).set_index("label")["n_neighbors"]
+    inner = before[~before["is_border"]]
+    # the cell read back where each interior cell was (its largest overlap)
+    match = {lab: np.bincount(back[(labels == lab) & (back > 0)]).argmax()
+             for lab in inner["label"]}
+    got = np.array([after[match[lab]] for lab in inner["label"]])
+    return sk, back, inner["n_neighbors"].to_numpy(), got
+
+
+def _assert_tissue_analyzer_skeleton(sk, labels, background=0):
+    m = sk == 255
+    outside = (labels == 0) | ((labels == background) if background else False)
+    blocks = m[:-1, :-1] & m[1:, :-1] & m[:-1, 1:] & m[1:, 1:]
+    near = outside[:-1, :-1] | outside[1:, :-1] | outside[:-1, 1:] | outside[1:, 1:]
+    assert not (blocks & ~near).any(), "2 x 2 blocks of membrane between cells"
+    # cells are 4-connected and no two cells 4-touch: read back, every cell is one region
+    cells = sk == 0
+    assert not (cells[:, 1:] & cells[:, :-1] & (labels[:, 1:] != labels[:, :-1])).any()
+    assert not (cells[1:] & cells[:-1] & (labels[1:] != labels[:-1])).any()
+
+
+@pytest.mark.parametrize("touching", [False, True])
+@pytest.mark.parametrize("seed, diameter", [(1, 20), (2, 12), (4, 30)])
+def test_tissue_analyzer_round_trip_keeps_every_interior_neighbour_count(
+        tmp_path, seed, diameter, touching):
+    from skimage.segmentation import expand_labels
+
+    from segtopo.synthetic import voronoi_tissue
+
+    labels = voronoi_tissue((150, 190), cell_diameter=diameter, seed=seed).labels
+    if touching:  # Cellpose-style: cells touch directly, no membrane pixels
+        labels = expand_labels(labels, 1)
+    sk, back, before, after = _interior_counts_after_round_trip(tmp_path, labels)
+    _assert_tissue_analyzer_skeleton(sk, labels)
+    assert back.max() == len(np.unique(labels[labels > 0]))  # no cell lost, split or added
+    np.testing.assert_array_equal(after, before)
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("frame", ["000", "001"])
+def test_tissue_analyzer_round_trip_of_the_embryo_manual_labels(tmp_path, shared_data, frame):
+    labels = io.read_labels(shared_data / "embryo_epidermis" / "first_few_frames"
+                            / f"Segment_0_{frame}.tif")
+    sk, back, before, after = _interior_counts_after_round_trip(tmp_path, labels, background=1)
+    _assert_tissue_analyzer_skeleton(sk, labels, background=1)
+    assert len(before) > 250
+    np.testing.assert_array_equal(after, before)
+    assert np.bincount(after).argmax() == 6
+
+
+def test_skeleton_pairs_follow_the_topology_rule():
+    from segtopo import topology
+    from segtopo.synthetic import voronoi_tissue
+
+    labels = voronoi_tissue((120, 150), cell_diameter=15, seed=3).labels
+    labels[labels == 5] = 0  # a hole
+    pairs = topology.neighbor_pairs(labels, background=7)
+    assert io._pair_set(labels, 7) == set(zip(pairs["label_a"], pairs["label_b"]))
+
+
+def test_skeleton_that_cannot_keep_a_contact_warns():
+    lab = np.array([[1, 1, 1, 1],
+                    [2, 3, 4, 4],
+                    [5, 5, 5, 5]])  # a 1-px cell between four others
+    with pytest.warns(UserWarning, match="could not keep their contact"):
+        io.skeleton_from_labels(lab)
