@@ -129,3 +129,43 @@ def check_probability_vector(p, *, name: str = "p", normalise: bool = False) -> 
             )
         arr = arr / total
     return arr
+
+
+def check_not_input(outputs, inputs, *, where_: str | None = None) -> None:
+    """Raise InputError when an output would overwrite an input.
+
+    An output path equal to an input (after resolving links and ``..``), or an output
+    folder holding an input anywhere below it, is refused before anything is written.
+
+    Parameters
+    ----------
+    outputs : iterable of path or None
+        Files or folders to be written (``None`` entries are skipped).
+    inputs : iterable of path or None
+        Files or folders read.
+
+    Examples
+    --------
+    >>> check_not_input(["out/cells.csv"], ["raw.tif"])
+    >>> check_not_input(["raw.tif"], ["./raw.tif"])
+    Traceback (most recent call last):
+    ...
+    segtopo._validate.InputError: raw.tif: is also an input (./raw.tif); it would be overwritten: choose another output name
+    """
+    real = []
+    for i in inputs:
+        if i is not None:
+            real.append((os.fspath(i), os.path.realpath(i)))
+    for out in outputs:
+        if out is None:
+            continue
+        o = os.path.realpath(out)
+        for name, r in real:
+            same = r == o or (os.path.exists(o) and os.path.exists(r) and os.path.samefile(o, r))
+            if same:
+                raise InputError(f"{where(where_)}{os.fspath(out)}: is also an input ({name}); it "
+                                 "would be overwritten: choose another output name")
+            if r.startswith(o.rstrip(os.sep) + os.sep):
+                raise InputError(f"{where(where_)}{os.fspath(out)}: this output folder holds the "
+                                 f"input {name}, which could be overwritten: write the outputs "
+                                 "to another folder")

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from segtopo._atomic import write_tiff
-from segtopo._validate import InputError, check_choice, check_labels
+from segtopo._validate import InputError, check_choice, check_labels, check_positive
 
 __all__ = [
     "ImageInfo",
@@ -39,6 +39,7 @@ __all__ = [
     "read_labels",
     "iter_label_frames",
     "write_labels",
+    "write_label_frames",
     "labels_from_skeleton",
     "skeleton_from_labels",
     "read_tissue_analyzer",
@@ -69,6 +70,9 @@ class ImageInfo:
         Microns per pixel, when the metadata says.
     frame_interval : float or None
         Seconds between frames, when the metadata says.
+    axes_guessed : bool
+        True when the file does not say what its leading axis is (a plain multi-page TIFF)
+        and it was read as time (``T``), as the README says; ``--axes`` overrides.
     """
 
     path: Path
@@ -78,6 +82,13 @@ class ImageInfo:
     n_frames: int
     pixel_size: float | None
     frame_interval: float | None
+    axes_guessed: bool = False
+
+    @property
+    def n_channels(self) -> int:
+        """Number of channels (C or RGB samples S); 1 when there are none."""
+        return int(np.prod([s for a, s in zip(self.axes, self.shape, strict=True)
+                            if a in "CS"], dtype=np.int64))
 
 
 def _check_file(path) -> Path:
@@ -196,9 +207,10 @@ def image_info(path, *, axes: str | None = None) -> ImageInfo:
     with tif:
         ax = _resolve_axes(series.axes, series.shape, axes, path)
         n_frames = series.shape[ax.index("T")] if "T" in ax else 1
+        guessed = axes is None and any(c in series.axes for c in "IQ") and series.ndim >= 3
         return ImageInfo(
             path, ax, tuple(series.shape), np.dtype(series.dtype), int(n_frames),
-            _tiff_pixel_size(tif), _tiff_frame_interval(tif),
+            _tiff_pixel_size(tif), _tiff_frame_interval(tif), guessed,
         )
 
 
@@ -431,18 +443,81 @@ def list_frame_files(folder) -> list[Path]:
     return files
 
 
-def write_labels(path, labels, *, imagej: bool = True) -> Path:
-    """Write a label image or (T, Y, X) label stack as a compressed integer TIFF, atomically.
+def _label_tiff_options(ndim: int, dtype, pixel_size, frame_interval) -> dict:
+    """tifffile options writing a label image with its pixel size and frame interval.
 
-    The dtype is the smallest of uint16 / uint32 that holds the labels.
+    uint16 labels go in an ImageJ hyperstack (``unit``, ``finterval``, resolution tags),
+    larger ones in an OME-TIFF (``PhysicalSizeX/Y``, ``TimeIncrement``); both are read
+    back by :func:`image_info`.
+    """
+    axes = "TYX" if ndim == 3 else "YX"
+    if pixel_size is not None:
+        check_positive(pixel_size, name="pixel_size")
+    if frame_interval is not None:
+        check_positive(frame_interval, name="frame_interval")
+    if np.dtype(dtype) == np.uint16:
+        meta = {"axes": axes}
+        kw = {"imagej": True, "compression": None, "metadata": meta}
+        if pixel_size:
+            meta["unit"] = "um"
+            kw["resolution"] = (1.0 / pixel_size, 1.0 / pixel_size)
+        if frame_interval and ndim == 3:
+            meta["finterval"] = float(frame_interval)
+        return kw
+    meta = {"axes": axes}
+    if pixel_size:
+        meta.update(PhysicalSizeX=float(pixel_size), PhysicalSizeXUnit="µm",
+                    PhysicalSizeY=float(pixel_size), PhysicalSizeYUnit="µm")
+    if frame_interval and ndim == 3:
+        meta.update(TimeIncrement=float(frame_interval), TimeIncrementUnit="s")
+    return {"ome": True, "metadata": meta}
+
+
+def write_labels(path, labels, *, imagej: bool = True, pixel_size: float | None = None,
+                 frame_interval: float | None = None) -> Path:
+    """Write a label image or (T, Y, X) label stack as an integer TIFF, atomically.
+
+    The dtype is the smallest of uint16 / uint32 that holds the labels. The pixel size
+    (microns) and frame interval (seconds), when given, are written into the file
+    (ImageJ tags for uint16, OME for uint32) and read back by :func:`image_info`.
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, pathlib
+    >>> f = pathlib.Path(tempfile.mkdtemp()) / "labels.tif"
+    >>> _ = write_labels(f, np.ones((2, 8, 9), int), pixel_size=0.25, frame_interval=180)
+    >>> info = image_info(f)
+    >>> info.axes, info.pixel_size, info.frame_interval
+    ('TYX', 0.25, 180.0)
     """
     labels = check_labels(labels, ndim=(2, 3))
     dtype = np.uint16 if labels.max(initial=0) < 2**16 else np.uint32
-    kwargs = {}
-    if imagej and dtype == np.uint16:
-        kwargs = {"imagej": True, "metadata": {"axes": "TYX" if labels.ndim == 3 else "YX"}}
-        kwargs["compression"] = None
+    if not imagej and dtype == np.uint16 and pixel_size is None and frame_interval is None:
+        return write_tiff(path, labels.astype(dtype, copy=False))
+    kwargs = _label_tiff_options(labels.ndim, dtype, pixel_size, frame_interval)
     return write_tiff(path, labels.astype(dtype, copy=False), **kwargs)
+
+
+def write_label_frames(path, frames, *, n_frames: int, shape, pixel_size: float | None = None,
+                       frame_interval: float | None = None) -> Path:
+    """Stream 2-D uint16 label frames into one label TIFF (a (T, Y, X) stack when
+    ``n_frames`` > 1), atomically, with pixel size and frame interval as in
+    :func:`write_labels`. ``frames`` is consumed lazily: one frame is held at a time."""
+    import tifffile
+
+    from segtopo._atomic import atomic_path
+
+    ndim = 3 if n_frames > 1 else 2
+    full = (n_frames, *shape) if ndim == 3 else tuple(shape)
+    kwargs = _label_tiff_options(ndim, np.uint16, pixel_size, frame_interval)
+
+    def pages():
+        for lab in frames:
+            yield np.asarray(lab, dtype=np.uint16)
+
+    with atomic_path(path) as tmp:
+        tifffile.imwrite(tmp, pages(), shape=full, dtype=np.uint16, **kwargs)
+    return Path(path)
 
 
 def labels_from_skeleton(skeleton, *, source=None) -> np.ndarray:
