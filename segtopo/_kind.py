@@ -66,7 +66,8 @@ class KindGuess:
     Attributes
     ----------
     kind : str
-        One of :data:`KINDS`.
+        One of :data:`KINDS`, or ``"empty"`` for a uniform image (left to the command,
+        which finds no cells in it).
     why : str
         What the image looks like, in a few words (used in messages).
     membrane_value : int or None
@@ -138,13 +139,13 @@ def classify(frame) -> KindGuess:
         a = a.astype(np.uint8)
     if not np.issubdtype(a.dtype, np.number) or a.size == 0:
         return KindGuess("raw", f"an image of dtype {a.dtype}")
+    values, counts = np.unique(a, return_counts=True)
+    if values.size == 1:
+        return KindGuess("empty", f"a uniform image (every pixel {values[0]:g})")
     if not np.issubdtype(a.dtype, np.integer):
         finite = np.isfinite(a)
         if not finite.all() or not np.array_equal(a, np.round(a)):
-            return KindGuess("raw", "raw intensities (fractional values)")
-    values, counts = np.unique(a, return_counts=True)
-    if values.size == 1:
-        return KindGuess("raw", f"a uniform image (every pixel {values[0]:g})")
+            return KindGuess("raw", f"raw intensities (fractional values, dtype {a.dtype})")
     if values.size == 2:
         m = int(np.argmin(counts))
         membrane = a == values[m]
@@ -242,7 +243,7 @@ def require_kind(source, want, *, command: str, axes: str | None = None,
 
     want = (want,) if isinstance(want, str) else tuple(want)
     g = guess if guess is not None else detect_kind(source, axes=axes)
-    if g.kind in want:
+    if g.kind in want or g.kind == "empty":
         return g
     names = {"raw": "a raw membrane image", "labels": "a label image",
              "membrane": "a membrane mask"}

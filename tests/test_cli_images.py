@@ -57,6 +57,8 @@ def test_measure_tissue_analyzer_folder(tmp_path):
         (lambda p: None, "no such file"),
         (lambda p: p.write_bytes(b"garbage"), "not a readable TIFF"),
         (lambda p: tifffile.imwrite(p, np.full((9, 9), 0.5, np.float32)), "non-integer dtype"),
+        (lambda p: tifffile.imwrite(p, np.random.default_rng(0).random((9, 9), np.float32)),
+         "fractional values, dtype float32"),
         (lambda p: tifffile.imwrite(p, np.full((9, 9), -2, np.int16)), "negative values"),
         (lambda p: tifffile.imwrite(p, np.zeros((9, 9), np.uint16)), "has no cells"),
     ],

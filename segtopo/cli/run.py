@@ -47,7 +47,11 @@ def register(sub) -> None:
     g = p.add_argument_group("for a single input given directly (not with a scene file)")
     g.add_argument("--kind", default="auto",
                    choices=("auto", "raw", "labels", "tissue_analyzer", "ctc"),
-                   help="what the input is (default: auto-detected from the names)")
+                   help="what the input is (default: detected from the folder layout and the "
+                   "pixels: raw intensities are segmented, label images measured)")
+    g.add_argument("--background", type=int, default=None, metavar="N",
+                   help="label of the outside region of a label input besides 0 (default: "
+                   "found when a label much bigger than a cell runs along the image edge)")
     g.add_argument("--axes", default=None, help="axes override, e.g. TYX")
     g.add_argument("--pixel-size", type=float, default=None, metavar="UM",
                    help="microns per pixel")
@@ -69,7 +73,8 @@ def _run(args: argparse.Namespace) -> int:
     direct = {"--kind": args.kind != "auto", "--axes": args.axes is not None,
               "--pixel-size": args.pixel_size is not None,
               "--frame-interval": args.frame_interval is not None,
-              "--cell-diameter": args.cell_diameter is not None}
+              "--cell-diameter": args.cell_diameter is not None,
+              "--background": args.background is not None}
     if is_scene:
         used = [k for k, v in direct.items() if v]
         if used:
@@ -78,15 +83,19 @@ def _run(args: argparse.Namespace) -> int:
         scene = pipeline.load_scene(src)
     else:
         seg = {} if args.cell_diameter is None else {"cell_diameter": args.cell_diameter}
-        scene = pipeline.implicit_scene(src, kind=args.kind, axes=args.axes,
+        kind, background = _direct_kind(args)
+        topo = {} if not background else {"background": background}
+        scene = pipeline.implicit_scene(src, kind=kind, axes=args.axes,
                                         pixel_size=args.pixel_size,
-                                        frame_interval=args.frame_interval, segment=seg)
+                                        frame_interval=args.frame_interval, segment=seg,
+                                        topology=topo)
     if args.workers is not None and args.scheduler:
         raise InputError("give either --workers (local processes) or --scheduler (a dask "
                          "cluster), not both")
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
     plan = pipeline.plan_batch(scene)
+    _check_outputs(args, plan)
     if args.dry_run:
         print(pipeline.describe_plan(plan))
         return 0
@@ -99,3 +108,58 @@ def _run(args: argparse.Namespace) -> int:
             err = result.manifest["stacks"].get(name, {}).get("error")
             print(f"segtopo run: stack {name} failed: {err}", file=sys.stderr)
     return result.exit_code
+
+
+def _direct_kind(args) -> tuple[str, int | None]:
+    """Kind and background label of an input given directly: from its pixels when auto."""
+    import os
+
+    from segtopo import _kind, io
+    from segtopo.cli import _inputs
+
+    src, kind, background = args.source, args.kind, args.background
+    if not os.path.exists(src):
+        raise InputError(f"{src}: no such file or folder; check the path")
+    if os.path.isdir(src):
+        from segtopo.lineage import is_ctc_folder
+
+        if io.find_tissue_analyzer(src) or is_ctc_folder(src):
+            return kind, background
+    if kind == "auto":
+        g = _kind.detect_kind(src, axes=args.axes)
+        if g.kind == "membrane":
+            if g.thin:
+                raise _inputs.membrane_error(src, g, "run")
+            raise InputError(
+                f"{src}: looks like {g.why}; segment it with 'segtopo segment {src} -o "
+                f"labels.tif' (which reads the mask's polarity), then 'segtopo run labels.tif "
+                f"-o {args.output}' (or --kind raw to segment it as an image)")
+        kind = "labels" if g.kind == "labels" else "raw"
+        _inputs.say("run", f"{src}: looks like {g.why}: " + (
+            "measured as labels (no segmentation)" if kind == "labels" else "segmented")
+            + " (--kind overrides)")
+    if kind == "labels" and background is None:
+        first = next(io.iter_label_frames(src, axes=args.axes))
+        found = _kind.outside_labels(first)
+        if len(found) > 1:
+            raise InputError(
+                f"{src}: frame 0 has {len(found)} labels that look like the outside of the "
+                f"tissue ({', '.join(str(v) for v, _ in found)}); give --background N for the "
+                "one that is, or measure it with 'segtopo measure' / 'segtopo track', which "
+                "treat every such label as outside")
+        if found:
+            background = found[0][0]
+            _inputs.say("run", f"{src}: label {background} ({found[0][1]}) looks like the "
+                        f"outside of the tissue: treated as background (--background "
+                        f"{background}); --background 0 counts it as a cell")
+    return kind, background
+
+
+def _check_outputs(args, plan) -> None:
+    """Refuse an output folder that is, or holds, one of the inputs."""
+    from segtopo._validate import check_not_input
+
+    inputs = [args.source]
+    for st in plan.stacks:
+        inputs += [*st.sources, st.correction, st.mask, st.image, st.lineage]
+    check_not_input([args.output], inputs)

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from segtopo.cli._inputs import add_kind_option
+
 
 def register(sub) -> None:
     """Add the ``track`` subcommand."""
@@ -24,8 +26,10 @@ def register(sub) -> None:
                    help="folder of label frames, or a (T, Y, X) label stack")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR",
                    help="output folder (created)")
-    p.add_argument("--background", type=int, default=0, metavar="N",
-                   help="label of the outside region besides 0 (e.g. 1); not a cell")
+    p.add_argument("--background", type=int, default=None, metavar="N",
+                   help="label of the outside region besides 0 (e.g. 1); not a cell. Default: "
+                   "a label much bigger than a cell running along the image edge is found in "
+                   "each frame and treated as outside (--background 0: every label is a cell)")
     p.add_argument("--frame-interval", type=float, default=None, metavar="S",
                    help="seconds per frame (default: from the file's metadata, if any); "
                    "adds per-hour rates to sigma.csv")
@@ -47,15 +51,20 @@ def register(sub) -> None:
     p.add_argument("--parquet", action="store_true",
                    help="also write tracks.parquet and divisions.parquet")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    add_kind_option(p, "'labels' reads it as labels whatever it looks like")
     p.set_defaults(func=_track)
 
 
 def _track(args: argparse.Namespace) -> int:
     from segtopo import io
+    from segtopo._progress import progress
     from segtopo._validate import InputError, check_positive
+    from segtopo.cli import _inputs
     from segtopo.track import track_labels_to_dir
 
+    cmd = "track"
     path = args.labels
+    _inputs.check_outputs(cmd, [args.output], [path])
     if not path.exists():
         raise InputError(f"{path}: no such file or folder; check the path")
     frame_interval = args.frame_interval
@@ -74,7 +83,7 @@ def _track(args: argparse.Namespace) -> int:
                              "stages (divisions, sigma_n, T1) need >= 2 frames")
         res = lineage_to_dir(
             path, args.output, frame_interval=frame_interval, lookback=args.lookback,
-            background=args.background, min_contact=args.min_contact,
+            background=args.background or 0, min_contact=args.min_contact,
             persistence=args.persistence, figures=not args.no_figures, parquet=args.parquet)
         return _summary(args, path, res)
     n_frames = None
@@ -83,18 +92,26 @@ def _track(args: argparse.Namespace) -> int:
             n_frames = len(io.list_frame_files(path))
     else:
         info = io.image_info(path, axes=args.axes)
+        _inputs.describe_read(info, cmd)
         n_frames = info.n_frames
         if frame_interval is None:
             frame_interval = info.frame_interval
+    guess = _inputs.check_frame_kind(path, ("labels", "membrane"), command=cmd, kind=args.kind,
+                                     axes=args.axes)
+    if guess.kind == "membrane":
+        raise _inputs.membrane_error(path, guess, cmd)
     if n_frames is not None and n_frames < 2:
         raise InputError(
             f"{path}: holds {n_frames} frame; the time-lapse stages (tracking, divisions, "
             "sigma_n, T1) need >= 2 frames: give a label stack or a folder of frames"
         )
-    frames = io.iter_label_frames(path, axes=args.axes, background=args.background)
+    frames = io.iter_label_frames(path, axes=args.axes, background=args.background or 0)
+    frames = _inputs.without_outside(frames, background=args.background, path=path, command=cmd)
+    frames = progress(frames, total=n_frames, label=cmd)
     res = track_labels_to_dir(
         frames, args.output, n_frames=n_frames, frame_interval=frame_interval,
-        lookback=args.lookback, background=args.background, min_contact=args.min_contact,
+        lookback=args.lookback, background=_inputs.background_for(args.background),
+        min_contact=args.min_contact,
         persistence=args.persistence, min_iou=args.min_iou, drift=not args.no_drift,
         figures=not args.no_figures, parquet=args.parquet,
     )

@@ -82,8 +82,11 @@ def _auto_kind(p: Path) -> str:
         files = [f for f in p.iterdir() if f.suffix.lower() in io.IMAGE_SUFFIXES]
         if files and all(_LABEL_NAME.search(_stem(f)) for f in files):
             return "labels"
-        return "raw"
-    return "labels" if _LABEL_NAME.search(_stem(p)) else "raw"
+    elif _LABEL_NAME.search(_stem(p)):
+        return "labels"
+    from segtopo._kind import detect_kind  # the names do not say: ask the pixels
+
+    return "labels" if detect_kind(p).kind == "labels" else "raw"
 
 
 

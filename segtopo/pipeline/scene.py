@@ -565,7 +565,7 @@ def _check_simulate(section, st: _SceneText) -> list[dict]:
 
 def implicit_scene(path, *, kind: str = "auto", axes: str | None = None,
                    pixel_size: float | None = None, frame_interval: float | None = None,
-                   segment: dict | None = None) -> Scene:
+                   segment: dict | None = None, topology: dict | None = None) -> Scene:
     """Return the scene ``segtopo run PATH`` runs on a raw image, stack or folder of frames.
 
     Segment -> cell table -> CEDH (+ tracking, sigma_n and T1 for >= 2 frames) with figures,
@@ -580,6 +580,8 @@ def implicit_scene(path, *, kind: str = "auto", axes: str | None = None,
         As in :class:`InputSpec`.
     segment : dict, optional
         Keyword arguments of :func:`segtopo.segment.segment`.
+    topology : dict, optional
+        Keyword arguments of :func:`segtopo.topology.cell_table` (e.g. ``background``).
 
     Returns
     -------
@@ -596,7 +598,7 @@ def implicit_scene(path, *, kind: str = "auto", axes: str | None = None,
     for stage in ("segment", "topology", "cedh", "track", "sigma", "a_n", "figures"):
         if stage_available(stage):
             continue
-        given = (segment or {}) if stage == "segment" else {}
+        given = {"segment": segment, "topology": topology}.get(stage) or {}
         params[stage] = _build_params(stage_params(stage), dict(given), st, stage)
     return Scene(name=p.stem or p.name, source=None, root=p.resolve().parent, inputs=(spec,),
                  params=params, text="", description=f"segtopo run {p}")
