@@ -11,8 +11,6 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable
 
-import numpy as np
-
 
 class InputError(ValueError):
     """A user error: bad file, bad array, bad option. The message is one line."""
@@ -48,6 +46,8 @@ def check_unknown_keys(given: Iterable[str], valid: Iterable[str], *, where_: st
 
 def check_positive(value, *, name: str, allow_zero: bool = False) -> float:
     """Return ``value`` as float, raising InputError unless it is finite and > 0 (>= 0)."""
+    import numpy as np
+
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -61,6 +61,8 @@ def check_positive(value, *, name: str, allow_zero: bool = False) -> float:
 
 def check_image(image, *, ndim=(2,), name: str = "image", source=None) -> np.ndarray:
     """Return ``image`` as an ndarray, checking its number of dimensions and dtype."""
+    import numpy as np
+
     arr = np.asarray(image)
     ndims = (ndim,) if isinstance(ndim, int) else tuple(ndim)
     if arr.ndim not in ndims:
@@ -78,6 +80,8 @@ def check_image(image, *, ndim=(2,), name: str = "image", source=None) -> np.nda
 
 def check_labels(labels, *, ndim=(2,), name: str = "labels", source=None) -> np.ndarray:
     """Return ``labels`` as an integer ndarray; float or negative labels are errors."""
+    import numpy as np
+
     arr = check_image(labels, ndim=ndim, name=name, source=source)
     if arr.dtype == bool:
         raise InputError(
@@ -102,6 +106,8 @@ def check_labels(labels, *, ndim=(2,), name: str = "labels", source=None) -> np.
 
 def check_same_shape(a: np.ndarray, b: np.ndarray, *, name_a: str, name_b: str, source=None):
     """Raise InputError unless two arrays have the same shape."""
+    import numpy as np
+
     if np.shape(a) != np.shape(b):
         raise InputError(
             f"{where(source)}{name_b} has shape {np.shape(b)} but {name_a} has shape "
@@ -111,6 +117,8 @@ def check_same_shape(a: np.ndarray, b: np.ndarray, *, name_a: str, name_b: str, 
 
 def check_probability_vector(p, *, name: str = "p", normalise: bool = False) -> np.ndarray:
     """Return ``p`` as a 1-D float array of non-negative entries summing to 1."""
+    import numpy as np
+
     arr = np.asarray(p, dtype=float)
     if arr.ndim != 1 or arr.size == 0:
         raise InputError(f"{name} must be a non-empty 1-D sequence, got shape {arr.shape}")

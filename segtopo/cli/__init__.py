@@ -85,6 +85,20 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"segtopo {args.command}: interrupted; finished outputs are kept", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _closed_pipe()
+
+
+def _closed_pipe() -> int:
+    """The reader of our output went away (``segtopo measure ... | head``): stop quietly.
+
+    Further writes (and the interpreter's flush at exit) go to /dev/null instead of
+    raising again; the exit code is the shell's for a process ended by SIGPIPE.
+    """
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    return 141
 
 
 if __name__ == "__main__":  # pragma: no cover

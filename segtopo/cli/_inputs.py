@@ -12,9 +12,10 @@ import sys
 
 from segtopo._validate import InputError
 
-# label given to the outside regions found by segtopo._kind.outside_labels (one value for
-# every frame, beyond any label a 16-bit image can hold, so no cell is ever given it)
-OUTSIDE = 2**31 - 2
+# label given to the outside regions found by segtopo._kind.outside_labels: one value for
+# every frame, beyond any label a 16-bit image holds, and small enough that tables indexed
+# by label stay small (a frame that has a cell of this label is an error, see below)
+OUTSIDE = 2**20 - 1
 
 KIND_CHOICES = ("auto", "raw", "labels", "membrane")
 
@@ -83,7 +84,11 @@ def without_outside(frames, *, background, path, command: str):
                     "the tissue, not a cell: treated as background (in every frame where one "
                     "is found); --background N names it yourself, --background 0 counts "
                     "every label as a cell")
-            lab = lab.astype(np.int64)
+            if (lab == OUTSIDE).any():
+                raise InputError(
+                    f"{os.fspath(path)}: frame {t}: has a cell labelled {OUTSIDE} and an "
+                    "outside region; give --background N for the outside label")
+            lab = lab.astype(np.int32)
             lab[np.isin(lab, [v for v, _ in found])] = OUTSIDE
         yield lab
 

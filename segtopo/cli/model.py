@@ -13,9 +13,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
-
-from segtopo._atomic import save_figure, write_csv, write_json
 from segtopo._validate import InputError
 
 _HELP_PARAMS = (
@@ -100,6 +97,8 @@ def _floats(text, *, name):
 
 
 def _jsonable(value):
+    import numpy as np
+
     if isinstance(value, dict):
         return {k: _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -123,8 +122,9 @@ _SUMMARY_KEYS = ("success", "status", "message", "residual", "elapsed", "sum_p",
 
 def run_model(args) -> int:
     """Handle ``segtopo model``."""
+    import numpy as np
+
     from segtopo import models
-    from segtopo.figures.models import plot_model_result
 
     params = parse_params(args.param)
     classes = tuple(args.classes) if args.classes else (4, 9)
@@ -167,6 +167,9 @@ def run_model(args) -> int:
     else:
         _print_result(summary)
     if args.output:
+        from segtopo._atomic import save_figure, write_csv, write_json
+        from segtopo.figures.models import plot_model_result
+
         out = Path(args.output)
         write_csv(out / "model.csv", models.model_table(result))
         write_json(out / "model.json", summary)
@@ -197,6 +200,8 @@ def _print_result(s):
 
 def run_fit(args) -> int:
     """Handle ``segtopo fit``."""
+    import numpy as np
+
     from segtopo import compare, models
     from segtopo.figures.models import plot_cedh_panels
 
@@ -256,6 +261,8 @@ def run_fit(args) -> int:
     else:
         _print_fit(report, table)
     if args.output:
+        from segtopo._atomic import save_figure, write_csv, write_json
+
         out = Path(args.output)
         write_json(out / "fit.json", report)
         write_csv(out / "comparison.csv", table)

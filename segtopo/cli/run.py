@@ -83,6 +83,9 @@ def _run(args: argparse.Namespace) -> int:
         scene = pipeline.load_scene(src)
     else:
         seg = {} if args.cell_diameter is None else {"cell_diameter": args.cell_diameter}
+        from segtopo._validate import check_not_input
+
+        check_not_input([args.output], [src])
         kind, background = _direct_kind(args)
         topo = {} if not background else {"background": background}
         scene = pipeline.implicit_scene(src, kind=kind, axes=args.axes,
@@ -135,9 +138,9 @@ def _direct_kind(args) -> tuple[str, int | None]:
                 f"labels.tif' (which reads the mask's polarity), then 'segtopo run labels.tif "
                 f"-o {args.output}' (or --kind raw to segment it as an image)")
         kind = "labels" if g.kind == "labels" else "raw"
-        _inputs.say("run", f"{src}: looks like {g.why}: " + (
-            "measured as labels (no segmentation)" if kind == "labels" else "segmented")
-            + " (--kind overrides)")
+        if kind == "labels":
+            _inputs.say("run", f"{src}: looks like {g.why}: measured as labels, not segmented "
+                        "(--kind raw to segment it)")
     if kind == "labels" and background is None:
         first = next(io.iter_label_frames(src, axes=args.axes))
         found = _kind.outside_labels(first)
