@@ -64,6 +64,7 @@ def register(sub) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from segtopo import pipeline
+    from segtopo._progress import interactive
 
     src = args.source
     workers = pipeline.available_workers() if args.workers is None else args.workers
@@ -105,7 +106,7 @@ def _run(args: argparse.Namespace) -> int:
     log = None if args.quiet else (lambda text: print(text, flush=True))
     result = pipeline.run_batch(plan, args.output, workers=args.workers,
                                 scheduler=args.scheduler,
-                                progress=not args.quiet, log=log)
+                                progress=False if args.quiet else interactive(), log=log)
     if result.failed and args.quiet:
         for name in result.failed:
             err = result.manifest["stacks"].get(name, {}).get("error")
