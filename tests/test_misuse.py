@@ -360,3 +360,11 @@ def test_no_traceback_for_any_misuse_from_a_real_process(files, tmp_path):
     proc = _cli("measure", files["raw"], "-o", tmp_path / "c.csv", timeout=120)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "segtopo segment" in proc.stderr
+
+
+def test_fit_into_the_folder_of_its_cedh_is_refused(tmp_path, capsys):
+    cedh = tmp_path / "cedh.csv"
+    pd.DataFrame({"n_neighbors": [4, 5, 6, 7, 8], "count": [3, 25, 45, 20, 5]}).to_csv(
+        cedh, index=False)
+    _refused(capsys, ["fit", cedh, "-o", tmp_path], names=[tmp_path],
+             says=["holds the input"], untouched=[cedh])

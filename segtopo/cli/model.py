@@ -203,8 +203,9 @@ def run_fit(args) -> int:
     import numpy as np
 
     from segtopo import compare, models
-    from segtopo.figures.models import plot_cedh_panels
+    from segtopo._validate import check_not_input
 
+    check_not_input([args.output], [args.cedh, args.sigma_fit])
     params = parse_params(args.param)
     classes = tuple(args.classes) if args.classes else None
     from segtopo._validate import check_choice
@@ -262,6 +263,7 @@ def run_fit(args) -> int:
         _print_fit(report, table)
     if args.output:
         from segtopo._atomic import save_figure, write_csv, write_json
+        from segtopo.figures.models import plot_cedh_panels
 
         out = Path(args.output)
         write_json(out / "fit.json", report)
