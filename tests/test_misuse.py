@@ -368,3 +368,25 @@ def test_fit_into_the_folder_of_its_cedh_is_refused(tmp_path, capsys):
         cedh, index=False)
     _refused(capsys, ["fit", cedh, "-o", tmp_path], names=[tmp_path],
              says=["holds the input"], untouched=[cedh])
+
+
+@pytest.mark.realdata
+def test_run_on_labels_whose_outside_changes_label_is_refused(shared_data, tmp_path, capsys):
+    f = shared_data / "wing_disc_8bit" / "derived_CLabels_TYX.tif"
+    _refused(capsys, ["run", f, "-o", tmp_path / "out", "--workers", "1"], names=[f],
+             says=["outside of the tissue", "segtopo track"])
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_scene_with_an_outside_label_names_the_topology_key(tmp_path, capsys):
+    labels, _ = _tissue()
+    f = tmp_path / "manual.tif"
+    tifffile.imwrite(f, _with_outside(labels))
+    scene = tmp_path / "scene.toml"
+    scene.write_text(f'[[inputs]]\npath = "{f}"\nkind = "labels"\n', encoding="utf-8")
+    _refused(capsys, ["run", scene, "-o", tmp_path / "out", "--workers", "1"], names=[f],
+             says=["[topology] background = 1"])
+    scene.write_text(f'[[inputs]]\npath = "{f}"\nkind = "labels"\n[topology]\n'
+                     'background = 1\n', encoding="utf-8")
+    assert main(["run", os.fspath(scene), "-o", os.fspath(tmp_path / "out"), "--workers",
+                 "1", "--quiet"]) == 0

@@ -87,7 +87,7 @@ def _run(args: argparse.Namespace) -> int:
         from segtopo._validate import check_not_input
 
         check_not_input([args.output], [src])
-        kind, background = _direct_kind(args)
+        kind, background, notes = _direct_kind(args)
         topo = {} if not background else {"background": background}
         scene = pipeline.implicit_scene(src, kind=kind, axes=args.axes,
                                         pixel_size=args.pixel_size,
@@ -100,6 +100,9 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
     plan = pipeline.plan_batch(scene)
     _check_outputs(args, plan)
+    _check_outside(plan, scene, None if is_scene else args.source)
+    for text in [] if is_scene else notes:  # said once every check has passed
+        print(f"segtopo run: note: {text}", file=sys.stderr)
     if args.dry_run:
         print(pipeline.describe_plan(plan))
         return 0
@@ -114,21 +117,23 @@ def _run(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
-def _direct_kind(args) -> tuple[str, int | None]:
-    """Kind and background label of an input given directly: from its pixels when auto."""
+def _direct_kind(args) -> tuple[str, int | None, list]:
+    """Kind and background label of an input given directly (from its pixels when auto),
+    and the notes to print about them."""
     import os
 
     from segtopo import _kind, io
     from segtopo.cli import _inputs
 
     src, kind, background = args.source, args.kind, args.background
+    notes = []
     if not os.path.exists(src):
         raise InputError(f"{src}: no such file or folder; check the path")
     if os.path.isdir(src):
         from segtopo.lineage import is_ctc_folder
 
         if io.find_tissue_analyzer(src) or is_ctc_folder(src):
-            return kind, background
+            return kind, background, notes
     if kind == "auto":
         g = _kind.detect_kind(src, axes=args.axes)
         if g.kind == "membrane":
@@ -140,8 +145,8 @@ def _direct_kind(args) -> tuple[str, int | None]:
                 f"-o {args.output}' (or --kind raw to segment it as an image)")
         kind = "labels" if g.kind == "labels" else "raw"
         if kind == "labels":
-            _inputs.say("run", f"{src}: looks like {g.why}: measured as labels, not segmented "
-                        "(--kind raw to segment it)")
+            notes.append(f"{src}: looks like {g.why}: measured as labels, not segmented "
+                         "(--kind raw to segment it)")
     if kind == "labels" and background is None:
         first = next(io.iter_label_frames(src, axes=args.axes))
         found = _kind.outside_labels(first)
@@ -153,10 +158,10 @@ def _direct_kind(args) -> tuple[str, int | None]:
                 "treat every such label as outside")
         if found:
             background = found[0][0]
-            _inputs.say("run", f"{src}: label {background} ({found[0][1]}) looks like the "
-                        f"outside of the tissue: treated as background (--background "
-                        f"{background}); --background 0 counts it as a cell")
-    return kind, background
+            notes.append(f"{src}: label {background} ({found[0][1]}) looks like the outside of "
+                         f"the tissue: treated as background (--background {background}); "
+                         "--background 0 counts it as a cell")
+    return kind, background, notes
 
 
 def _check_outputs(args, plan) -> None:
@@ -167,3 +172,34 @@ def _check_outputs(args, plan) -> None:
     for st in plan.stacks:
         inputs += [*st.sources, st.correction, st.mask, st.image, st.lineage]
     check_not_input([args.output], inputs)
+
+
+def _check_outside(plan, scene, direct) -> None:
+    """Stop when a label stack has an outside region the run would count as a cell.
+
+    The run's topology stage takes one background label for every frame; ``measure`` and
+    ``track`` instead find the outside in each frame, so they are named as the fix when
+    the outside changes label from frame to frame.
+    """
+    from segtopo import _kind, io
+
+    topo = scene.params.get("topology")
+    background = int(getattr(topo, "background", 0) or 0)
+    for st in plan.stacks:
+        if st.kind != "labels" or st.lineage:
+            continue
+        t = 0
+        for src in st.sources:
+            for lab in io.iter_label_frames(src, axes=st.axes):
+                found = _kind.outside_labels(lab, background=background)
+                if found:
+                    v, text = found[0]
+                    where = (f"give --background {v}" if direct and not background and t == 0
+                             else f"set [topology] background = {v} in {scene.source}"
+                             if not direct and not background and t == 0 else
+                             "the outside changes label from frame to frame: measure or "
+                             f"track it with 'segtopo measure' / 'segtopo track', which find "
+                             "it in every frame")
+                    raise InputError(f"{src}: frame {t}: label {v} ({text}) looks like the "
+                                     f"outside of the tissue, not a cell; {where}")
+                t += 1
