@@ -25,13 +25,15 @@ def test_help_imports_no_numerical_library():
     assert not heavy & mods, sorted(heavy & mods)
 
 
-def test_model_json_needs_no_pandas_matplotlib_or_images():
+def test_model_json_needs_numpy_and_scipy_linalg_only():
     mods = _modules_after(
         "import contextlib, io\nfrom segtopo.cli import main\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         "    main(['model', 'proliferation', '--steady-state', '--json'])")
     assert "numpy" in mods
-    for m in ("matplotlib", "skimage", "cv2", "tifffile", "networkx"):
+    for m in ("pandas", "matplotlib", "skimage", "cv2", "tifffile", "networkx",
+              "scipy.stats", "scipy.integrate", "scipy.optimize", "scipy.special",
+              "scipy.ndimage"):
         assert m not in mods, m
 
 

@@ -6,7 +6,6 @@ Imports: the ground floor (``segtopo._validate``) only; never ``pipeline``, ``cl
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
 
 from segtopo._validate import InputError
 
@@ -81,6 +80,8 @@ def _normalised(lw: np.ndarray, p: np.ndarray):
         good = finite & (p > 0)
         lq = np.full(p.shape, -np.inf)
         lq[good] = lw[good] + np.log(p[good])
+        from scipy.special import logsumexp
+
         ls = logsumexp(lq)
         return np.exp(lq - ls), np.exp(np.minimum(lw - ls, _EXP_MAX))
     return np.zeros_like(p), np.zeros_like(p)

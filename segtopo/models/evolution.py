@@ -10,10 +10,6 @@ import time
 import warnings
 
 import numpy as np
-from scipy import linalg
-from scipy.integrate import odeint, solve_ivp
-from scipy.optimize import OptimizeResult
-
 from segtopo._validate import InputError, check_choice
 from segtopo.models._numerics import _invariants
 from segtopo.models._weights import _as_float
@@ -133,6 +129,8 @@ def evolve(model, p0, t, *, method="auto", rtol=1e-8, atol=None, normalise=False
         strict = trial and k == 0
         if use == "expm":
             # one batched call: scipy's expm takes a stack of matrices
+            from scipy import linalg
+
             y = linalg.expm(a[None] * (times - times[0])[:, None, None]) @ p0
             message = "exact solution (matrix exponential)"
             break
@@ -246,6 +244,9 @@ def _odeint(fun, jac, p0, times, rtol, atol):
     (``benchmarks/bench_models.py``). The step count is bounded by ``fun``'s budget, not
     by ``mxstep``. A failure shows as an ``ODEintWarning``, which :func:`_ivp` records.
     """
+    from scipy.integrate import odeint
+    from scipy.optimize import OptimizeResult
+
     y, info = odeint(fun, p0, times, Dfun=jac, tfirst=True, rtol=rtol, atol=atol,
                      full_output=True, mxstep=10**8)
     return OptimizeResult(y=y.T, t=times, success=True, message=info["message"],
@@ -269,6 +270,8 @@ def _ivp(model, p0, times, method, rtol, atol, max_nfev, *, guard=None):
     evaluates more than ``_FAST_STRIKES`` states with ``min p < -guard / 10``: such a run
     is on its way out of the simplex and would be redone anyway, so stop paying for it.
     """
+    from scipy.integrate import solve_ivp
+
     kwargs = {}
     model_rhs, model_jac = _fast_calls(model)
     if method in ("Radau", "BDF", "LSODA", _ODEINT):

@@ -7,7 +7,6 @@ Imports: the ground floor (``segtopo._validate``) and ``segtopo.models._weights`
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import binom
 
 from segtopo._validate import InputError, check_choice, check_unknown_keys
 from segtopo.models._weights import _as_float
@@ -40,6 +39,8 @@ class Gibson(Model):
         for a, s in enumerate(cl):
             if s >= 4:
                 k = np.arange(0, s - 3)
+                from scipy.stats import binom
+
                 w = binom.pmf(k, s - 4, 0.5)
                 d = 5 + k
             else:  # a triangle: daughters of 3 and 4 sides before the gain

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import lapack
-from scipy.optimize import brentq
 
 from segtopo.models._numerics import _clean, _eigvals, _newton_polish
 
@@ -71,6 +70,8 @@ def _ss_perron(model):
         return None, "perron"
     # a loose root first: Newton on the full system (quadratic) usually polishes it to
     # rounding; when the Jacobian is too badly scaled for that (|lambda| ~ 50), a tight root
+    from scipy.optimize import brentq  # only when needed: slow to import
+
     out = None
     for xtol in (1e-3, 1e-13):
         logs = brentq(mu, lo, hi, xtol=xtol, rtol=max(xtol, 4 * np.finfo(float).eps),

@@ -1,16 +1,38 @@
 """The result object of the solvers, :class:`ModelResult`, and its table form.
 
-Imports: scipy's ``OptimizeResult`` and the ground floor (``segtopo._columns``, lazily);
-never ``pipeline``, ``cli`` or ``report``.
+Imports: numpy and the ground floor (``segtopo._columns``, lazily); never ``pipeline``,
+``cli`` or ``report``. (Not scipy.optimize: importing it costs more than a whole steady
+state, and ``segtopo model`` should start fast; see benchmarks/bench_startup.py.)
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 
-class ModelResult(OptimizeResult):
+class _Result(dict):
+    """A dict with attribute access, printed like scipy's ``OptimizeResult``."""
+
+    def __getattr__(self, name):
+        try:
+            return self[name]
+        except KeyError as exc:
+            raise AttributeError(name) from exc
+
+    __setattr__ = dict.__setitem__
+    __delattr__ = dict.__delitem__
+
+    def __dir__(self):
+        return list(self.keys())
+
+    def __repr__(self):
+        if not self:
+            return f"{type(self).__name__}()"
+        width = max(map(len, self.keys())) + 1
+        return "\n".join(f"{k.rjust(width)}: {v!r}" for k, v in self.items())
+
+
+class ModelResult(_Result):
     """Result of :func:`steady_state` or :func:`evolve` (a dict with attribute access).
 
     Attributes

@@ -15,7 +15,6 @@ import time
 import warnings
 
 import numpy as np
-from scipy.optimize import brentq
 
 from segtopo._validate import InputError, check_choice
 from segtopo.models._numerics import (
@@ -116,6 +115,8 @@ def _ss_t1(model, mean):
             hi *= 2
         if mean_of(lo) > 0 or mean_of(hi) < 0:
             return None, "closed_form"
+        from scipy.optimize import brentq  # only when needed: slow to import
+
         logc = brentq(mean_of, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps)
     lq = logw + k * logc
     return _softmax(lq), "closed_form"
