@@ -179,6 +179,9 @@ def test_a_3d_stack_without_axis_metadata_says_how_it_was_read(files, tmp_path, 
                  "--axes", "ZYX", "--cell-diameter", str(DIAMETER)]) == 0
     assert "time frames" not in capsys.readouterr().err
     assert io.image_info(tmp_path / "z.tif").n_frames == 1
+    # run says it too (dry run: nothing computed)
+    assert main(["run", os.fspath(f), "-o", os.fspath(tmp_path / "out"), "--dry-run"]) == 0
+    assert "read as 4 time frames" in capsys.readouterr().err
 
 
 def test_a_two_channel_image_says_which_channel_is_used(tmp_path, capsys):

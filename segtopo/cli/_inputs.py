@@ -31,16 +31,24 @@ def add_kind_option(parser, default_help: str) -> None:
                         help=f"what the input is (default: detected from its pixels; {default_help})")
 
 
-def describe_read(info, command: str, *, channel: int = 0) -> None:
-    """Say how an image was read when its file leaves room for doubt (axes, channels)."""
+def read_notes(info, *, channel: int = 0) -> list[str]:
+    """How an image is read, where its file leaves room for doubt (axes, channels)."""
+    notes = []
     if info.axes_guessed:
         n = info.shape[0]
-        rest = info.axes[1:]
-        say(command, f"{info.path}: the file does not say what its {n} planes are; read as "
-            f"{n} time frames (axes {info.axes}); if they are z-slices, give --axes Z{rest}")
+        notes.append(f"{info.path}: the file does not say what its {n} planes are; read as "
+                     f"{n} time frames (axes {info.axes}); if they are z-slices, give --axes "
+                     f"Z{info.axes[1:]}")
     if info.n_channels > 1:
-        say(command, f"{info.path}: has {info.n_channels} channels (axes {info.axes}); using "
-            f"channel {channel} (--channel N for another)")
+        notes.append(f"{info.path}: has {info.n_channels} channels (axes {info.axes}); using "
+                     f"channel {channel} (--channel N for another)")
+    return notes
+
+
+def describe_read(info, command: str, *, channel: int = 0) -> None:
+    """Say how an image was read when its file leaves room for doubt (axes, channels)."""
+    for text in read_notes(info, channel=channel):
+        say(command, text)
 
 
 def resolve_kind(path, want, *, command: str, kind: str = "auto", axes=None):

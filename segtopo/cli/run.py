@@ -134,6 +134,8 @@ def _direct_kind(args) -> tuple[str, int | None, list]:
 
         if io.find_tissue_analyzer(src) or is_ctc_folder(src):
             return kind, background, notes
+    if os.path.isfile(src):
+        notes += _inputs.read_notes(io.image_info(src, axes=args.axes))
     if kind == "auto":
         g = _kind.detect_kind(src, axes=args.axes)
         if g.kind == "membrane":
