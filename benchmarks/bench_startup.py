@@ -63,7 +63,9 @@ def main():
     print(f"start-up, best of {args.repeat} {env_note}")
     for name, t in times.items():
         target = TARGETS.get(name)
-        mark = "" if target is None else f"  target <= {target} s: {'met' if t <= target else 'NOT met'}"
+        mark = ""
+        if target is not None:
+            mark = f"  target <= {target} s: {'met' if t <= target else 'NOT met'}"
         print(f"{name:28s} {t:6.3f} s  {t / base:5.1f} x python -c pass{mark}")
     for name in TARGETS:
         heavy = ", ".join(f"{k} {v / 1e3:.0f} ms" for k, v in heaviest_imports(COMMANDS[name]))

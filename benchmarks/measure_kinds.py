@@ -1,9 +1,9 @@
 """Measure the features behind segtopo._kind on every kind of file the project reads.
 
 Prints, per file: the detected kind, the number of values, flatness (fraction of equal
-4-adjacent pixel pairs), mean size of the 4-connected regions of equal non-zero value, the time of the
-test, and for label images the outside labels found (label, size, edge contact). Reads
-sample_images/ and, when present, ../shared/data/.
+4-adjacent pixel pairs), the mean size of the 4-connected regions of equal non-zero value,
+the time of the test, and for label images the outside labels found (label, size, edge
+contact). Reads sample_images/ and, when present, ../shared/data/.
 
     python benchmarks/measure_kinds.py
 """

@@ -90,8 +90,11 @@ def _crop(frame: np.ndarray) -> np.ndarray:
 
 
 def _pixels_per_region(a: np.ndarray) -> float:
-    """Mean size of the 4-connected regions of equal, non-zero value (0 is left out: it is
-    the membrane of a label image, 8-connected lines that 4-connectivity cuts up)."""
+    """Mean size of the 4-connected regions of equal, non-zero value.
+
+    0 is left out: it is the membrane of a label image, 8-connected lines that
+    4-connectivity cuts up.
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 

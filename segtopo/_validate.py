@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # numpy is imported where it is used: --help must not load it
+    import numpy as np
 
 
 class InputError(ValueError):
@@ -155,10 +159,10 @@ def check_not_input(outputs, inputs, *, where_: str | None = None) -> None:
     Examples
     --------
     >>> check_not_input(["out/cells.csv"], ["raw.tif"])
-    >>> check_not_input(["raw.tif"], ["./raw.tif"])
+    >>> check_not_input(["raw.tif"], ["./raw.tif"])  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    segtopo._validate.InputError: raw.tif: is also an input (./raw.tif); it would be overwritten: choose another output name
+    segtopo._validate.InputError: raw.tif: is also an input (./raw.tif); ...
     """
     real = []
     for i in inputs:

@@ -444,7 +444,7 @@ def list_frame_files(folder) -> list[Path]:
 
 
 def _label_tiff_options(ndim: int, dtype, pixel_size, frame_interval) -> dict:
-    """tifffile options writing a label image with its pixel size and frame interval.
+    """Options of tifffile writing a label image with its pixel size and frame interval.
 
     uint16 labels go in an ImageJ hyperstack (``unit``, ``finterval``, resolution tags),
     larger ones in an OME-TIFF (``PhysicalSizeX/Y``, ``TimeIncrement``); both are read
@@ -500,9 +500,11 @@ def write_labels(path, labels, *, imagej: bool = True, pixel_size: float | None 
 
 def write_label_frames(path, frames, *, n_frames: int, shape, pixel_size: float | None = None,
                        frame_interval: float | None = None) -> Path:
-    """Stream 2-D uint16 label frames into one label TIFF (a (T, Y, X) stack when
-    ``n_frames`` > 1), atomically, with pixel size and frame interval as in
-    :func:`write_labels`. ``frames`` is consumed lazily: one frame is held at a time."""
+    """Stream 2-D uint16 label frames into one label TIFF, atomically.
+
+    A (T, Y, X) stack when ``n_frames`` > 1, with pixel size and frame interval as in
+    :func:`write_labels`. ``frames`` is consumed lazily: one frame is held at a time.
+    """
     import tifffile
 
     from segtopo._atomic import atomic_path
@@ -578,7 +580,7 @@ def _pair_set(lab: np.ndarray, background: int = 0) -> set:
     if background > 0:
         keep &= (a != background) & (b != background)
     lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
-    return set(zip(lo.tolist(), hi.tolist()))
+    return set(zip(lo.tolist(), hi.tolist(), strict=True))
 
 
 def _release(m: np.ndarray, lab: np.ndarray, fixed: np.ndarray) -> np.ndarray:
@@ -635,15 +637,21 @@ def _unmark(m, lab, fixed, y, x) -> bool:
 
 
 def _blocks(m: np.ndarray, fixed: np.ndarray) -> np.ndarray:
-    """Upper-left corners of 2 x 2 blocks of membrane between cells (none of whose pixels
-    is 0 / outside in the labels, where a thick membrane region is what the labels say)."""
+    """Upper-left corners of 2 x 2 blocks of membrane between cells.
+
+    Blocks with a pixel that is 0 / outside in the labels do not count: there a thick
+    membrane region is what the labels say.
+    """
     free = ~(fixed[:-1, :-1] | fixed[1:, :-1] | fixed[:-1, 1:] | fixed[1:, 1:])
     return m[:-1, :-1] & m[1:, :-1] & m[:-1, 1:] & m[1:, 1:] & free
 
 
 def _window_score(m, lab, fixed, target) -> int:
-    """True pairs minus twice the false ones, minus three per extra piece of a cell and
-    one per 2 x 2 block of membrane (not counting the outside / 0 regions)."""
+    """Score of a window: the higher, the closer its skeleton is to the labels.
+
+    True pairs minus twice the false ones, minus three per extra piece of a cell and one
+    per 2 x 2 block of membrane (not counting the outside / 0 regions).
+    """
     rw = np.where(m | fixed, 0, lab)
     pairs = _pair_set(rw)
     n_pieces = ndi.label(rw > 0)[1]  # cells never 4-touch, so this counts pieces
@@ -704,8 +712,11 @@ def _improve(m, lab, fixed, target, y, x, *, thorough: bool = False, reach: int 
 
 
 def _trouble_spots(m, lab, fixed, target):
-    """Pixels where a pair is lost or invented, a cell is cut in pieces, or a 2 x 2 block
-    of membrane sits."""
+    """Pixels where the skeleton goes wrong.
+
+    Where a pair is lost or invented, a cell is cut in pieces, or a 2 x 2 block of
+    membrane sits.
+    """
     rw = np.where(m | fixed, 0, lab)
     have = _pair_set(rw)
     spots = []
@@ -715,7 +726,7 @@ def _trouble_spots(m, lab, fixed, target):
         if ys.size:
             spots.append((int(ys[ys.size // 2]), int(xs[ys.size // 2])))
     ys, xs = np.nonzero(_blocks(m, fixed))
-    spots += list(zip(ys.tolist(), xs.tolist()))
+    spots += list(zip(ys.tolist(), xs.tolist(), strict=True))
     pieces, n = ndi.label(rw > 0)
     if n > np.unique(rw[rw > 0]).size:
         counts = np.bincount(pieces.ravel())
@@ -730,8 +741,10 @@ def _trouble_spots(m, lab, fixed, target):
 
 
 def _repair(m, lab, fixed, target, *, rounds: int = 6):
-    """Local search around every lost or invented pair, cut cell and 2 x 2 block: first
-    the quick search, then the thorough one where trouble remains."""
+    """Local search around every lost or invented pair, cut cell and 2 x 2 block.
+
+    First the quick search, then the thorough one where trouble remains.
+    """
     for thorough in (False, True):
         for _ in range(rounds):
             spots = _trouble_spots(m, lab, fixed, target)

@@ -237,7 +237,7 @@ def test_skeleton_pairs_follow_the_topology_rule():
     labels = voronoi_tissue((120, 150), cell_diameter=15, seed=3).labels
     labels[labels == 5] = 0  # a hole
     pairs = topology.neighbor_pairs(labels, background=7)
-    assert io._pair_set(labels, 7) == set(zip(pairs["label_a"], pairs["label_b"]))
+    assert io._pair_set(labels, 7) == set(zip(pairs["label_a"], pairs["label_b"], strict=True))
 
 
 def test_skeleton_that_cannot_keep_a_contact_warns():

@@ -1,5 +1,6 @@
-"""Checks the commands share before they work on a file: its kind, its axes and channels,
-an outside region in label images, and notes on stderr.
+"""Checks the commands share before they work on a file.
+
+Its kind, its axes and channels, an outside region in label images, and notes on stderr.
 
 Notes and warnings go to stderr as one line each (``segtopo CMD: note: ...``), so that
 stdout stays the command's result.
@@ -28,7 +29,8 @@ def say(command: str, text: str, *, level: str = "note") -> None:
 def add_kind_option(parser, default_help: str) -> None:
     """Add ``--kind`` (what the input is; default: detected from the pixels)."""
     parser.add_argument("--kind", default="auto", choices=KIND_CHOICES,
-                        help=f"what the input is (default: detected from its pixels; {default_help})")
+                        help="what the input is (default: detected from its pixels; "
+                        f"{default_help})")
 
 
 def read_notes(info, *, channel: int = 0) -> list[str]:

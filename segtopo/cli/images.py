@@ -153,7 +153,8 @@ def _no_cells(args, frame, n, diameter, extra) -> str:
     if args.cell_diameter is not None or args.cell_diameter_um is not None:
         return (f"{args.image}: frame {n} has no cells with a cell diameter of {diameter:g} px "
                 f"(the image is {h} x {w} px): the diameter is too large; give the diameter of "
-                f"a typical cell in pixels{_estimate(frame, extra)}, or leave it out to estimate it")
+                f"a typical cell in pixels{_estimate(frame, extra)}, or leave it out to "
+                "estimate it")
     return (f"{args.image}: frame {n} has no cells; check that it shows bright membranes (or "
             "pass --invert) and give --cell-diameter")
 

@@ -118,8 +118,10 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _direct_kind(args) -> tuple[str, int | None, list]:
-    """Kind and background label of an input given directly (from its pixels when auto),
-    and the notes to print about them."""
+    """Kind and background label of an input given directly, and notes to print.
+
+    The kind comes from the pixels when ``--kind auto``.
+    """
     import os
 
     from segtopo import _kind, io
@@ -200,7 +202,7 @@ def _check_outside(plan, scene, direct) -> None:
                              else f"set [topology] background = {v} in {scene.source}"
                              if not direct and not background and t == 0 else
                              "the outside changes label from frame to frame: measure or "
-                             f"track it with 'segtopo measure' / 'segtopo track', which find "
+                             "track it with 'segtopo measure' / 'segtopo track', which find "
                              "it in every frame")
                     raise InputError(f"{src}: frame {t}: label {v} ({text}) looks like the "
                                      f"outside of the tissue, not a cell; {where}")

@@ -10,6 +10,7 @@ import time
 import warnings
 
 import numpy as np
+
 from segtopo._validate import InputError, check_choice
 from segtopo.models._numerics import _invariants
 from segtopo.models._weights import _as_float
