@@ -285,6 +285,8 @@ def outside_labels(labels, *, background: int = 0) -> list[tuple[int, str]]:
     1
     >>> outside_labels(lab[6:-6, 6:-6])
     []
+    >>> outside_labels(np.where(lab == 1, 2**40, lab))[0][0]   # large ids are fine
+    1099511627776
     """
     lab = np.asarray(labels)
     if lab.ndim != 2 or lab.size == 0 or not np.issubdtype(lab.dtype, np.integer):
@@ -292,17 +294,23 @@ def outside_labels(labels, *, background: int = 0) -> list[tuple[int, str]]:
     flat = lab.ravel()
     if flat.min() < 0:
         return []
+    values = None
+    if flat.max() > 2**24:  # large ids: count over the values present, not up to the largest
+        values, flat = np.unique(flat, return_inverse=True)
+        lab = flat.reshape(lab.shape)
+        background = int(np.searchsorted(values, background)) if background in values else -1
     area = np.bincount(flat)
     edge = np.concatenate([lab[0], lab[-1], lab[1:-1, 0], lab[1:-1, -1]])
     on_edge = np.bincount(edge, minlength=area.size)
     ids = np.nonzero(area)[0]
-    ids = ids[(ids != 0) & (ids != background)]
+    ids = ids[((ids if values is None else values[ids]) != 0) & (ids != background)]
     if ids.size < 4:
         return []
     median = float(np.median(area[ids]))
     big = ids[(area[ids] >= _OUTSIDE_AREA * median)
               & (on_edge[ids] >= _OUTSIDE_EDGE * np.sqrt(area[ids]))]
     big = big[np.argsort(-area[big], kind="stable")]
-    return [(int(i), f"{100 * area[i] / lab.size:.1f} % of the image, "
+    name = (lambda i: int(i)) if values is None else (lambda i: int(values[i]))
+    return [(name(i), f"{100 * area[i] / lab.size:.1f} % of the image, "
              f"{area[i] / median:.0f} x the median cell, along "
              f"{100 * on_edge[i] / edge.size:.0f} % of the image edge") for i in big]

@@ -98,7 +98,7 @@ def without_outside(frames, *, background, path, command: str):
                 raise InputError(
                     f"{os.fspath(path)}: frame {t}: has a cell labelled {OUTSIDE} and an "
                     "outside region; give --background N for the outside label")
-            lab = lab.astype(np.int32)
+            lab = lab.astype(np.int64 if lab.max() >= 2**31 else np.int32)
             lab[np.isin(lab, [v for v, _ in found])] = OUTSIDE
         yield lab
 
