@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is imported where it is used: --help must not load it
+    import numpy as np
 
 
 class InputError(ValueError):
@@ -48,6 +50,8 @@ def check_unknown_keys(given: Iterable[str], valid: Iterable[str], *, where_: st
 
 def check_positive(value, *, name: str, allow_zero: bool = False) -> float:
     """Return ``value`` as float, raising InputError unless it is finite and > 0 (>= 0)."""
+    import numpy as np
+
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -61,6 +65,8 @@ def check_positive(value, *, name: str, allow_zero: bool = False) -> float:
 
 def check_image(image, *, ndim=(2,), name: str = "image", source=None) -> np.ndarray:
     """Return ``image`` as an ndarray, checking its number of dimensions and dtype."""
+    import numpy as np
+
     arr = np.asarray(image)
     ndims = (ndim,) if isinstance(ndim, int) else tuple(ndim)
     if arr.ndim not in ndims:
@@ -78,6 +84,8 @@ def check_image(image, *, ndim=(2,), name: str = "image", source=None) -> np.nda
 
 def check_labels(labels, *, ndim=(2,), name: str = "labels", source=None) -> np.ndarray:
     """Return ``labels`` as an integer ndarray; float or negative labels are errors."""
+    import numpy as np
+
     arr = check_image(labels, ndim=ndim, name=name, source=source)
     if arr.dtype == bool:
         raise InputError(
@@ -102,6 +110,8 @@ def check_labels(labels, *, ndim=(2,), name: str = "labels", source=None) -> np.
 
 def check_same_shape(a: np.ndarray, b: np.ndarray, *, name_a: str, name_b: str, source=None):
     """Raise InputError unless two arrays have the same shape."""
+    import numpy as np
+
     if np.shape(a) != np.shape(b):
         raise InputError(
             f"{where(source)}{name_b} has shape {np.shape(b)} but {name_a} has shape "
@@ -111,6 +121,8 @@ def check_same_shape(a: np.ndarray, b: np.ndarray, *, name_a: str, name_b: str, 
 
 def check_probability_vector(p, *, name: str = "p", normalise: bool = False) -> np.ndarray:
     """Return ``p`` as a 1-D float array of non-negative entries summing to 1."""
+    import numpy as np
+
     arr = np.asarray(p, dtype=float)
     if arr.ndim != 1 or arr.size == 0:
         raise InputError(f"{name} must be a non-empty 1-D sequence, got shape {arr.shape}")
@@ -129,3 +141,43 @@ def check_probability_vector(p, *, name: str = "p", normalise: bool = False) -> 
             )
         arr = arr / total
     return arr
+
+
+def check_not_input(outputs, inputs, *, where_: str | None = None) -> None:
+    """Raise InputError when an output would overwrite an input.
+
+    An output path equal to an input (after resolving links and ``..``), or an output
+    folder holding an input anywhere below it, is refused before anything is written.
+
+    Parameters
+    ----------
+    outputs : iterable of path or None
+        Files or folders to be written (``None`` entries are skipped).
+    inputs : iterable of path or None
+        Files or folders read.
+
+    Examples
+    --------
+    >>> check_not_input(["out/cells.csv"], ["raw.tif"])
+    >>> check_not_input(["raw.tif"], ["./raw.tif"])  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    segtopo._validate.InputError: raw.tif: is also an input (./raw.tif); ...
+    """
+    real = []
+    for i in inputs:
+        if i is not None:
+            real.append((os.fspath(i), os.path.realpath(i)))
+    for out in outputs:
+        if out is None:
+            continue
+        o = os.path.realpath(out)
+        for name, r in real:
+            same = r == o or (os.path.exists(o) and os.path.exists(r) and os.path.samefile(o, r))
+            if same:
+                raise InputError(f"{where(where_)}{os.fspath(out)}: is also an input ({name}); it "
+                                 "would be overwritten: choose another output name")
+            if r.startswith(o.rstrip(os.sep) + os.sep):
+                raise InputError(f"{where(where_)}{os.fspath(out)}: this output folder holds the "
+                                 f"input {name}, which could be overwritten: write the outputs "
+                                 "to another folder")
