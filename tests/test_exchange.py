@@ -180,7 +180,7 @@ def test_export_refuses_bad_sources_with_one_line(tmp_path, capsys, trackdir):
                  str(tmp_path / "x.geff")]) == 2
     assert "no such file or folder" in capsys.readouterr().err
     assert main(["export", str(trackdir), "--format", "ta", "-o", str(trackdir.parent)]) == 2
-    assert "overwrite the input" in capsys.readouterr().err
+    assert "could be overwritten" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["export", str(trackdir), "--format", "gexf", "-o", str(tmp_path / "x")])
     assert exc.value.code == 2

@@ -42,16 +42,9 @@ def register(sub) -> None:
     p.set_defaults(func=_export)
 
 
-def _check_output(out: Path, source: Path) -> None:
-    from segtopo._validate import InputError
-
-    out_r, src_r = out.resolve(), source.resolve()
-    if out_r == src_r or src_r.is_relative_to(out_r):
-        raise InputError(f"{out}: the output would overwrite the input {source}; choose "
-                         "another output path")
-
-
 def _ta(args: argparse.Namespace) -> str:
+    import numpy as np
+
     from segtopo import io
 
     src = args.source
@@ -60,16 +53,31 @@ def _ta(args: argparse.Namespace) -> str:
         frames = (io.read_labels(m) for m in masks)
         names = [m.stem for m in masks]
     else:
+        from segtopo._kind import require_kind
+
+        require_kind(src, "labels", command="export --format ta", axes=args.axes)
         n = io.image_info(src, axes=args.axes).n_frames if src.is_file() else None
         frames = io.iter_label_frames(src, axes=args.axes)
         stem = src.name.split(".")[0]
         names = None if n is None else ([stem] if n == 1 else
                                         [f"{stem}_{t:03d}" for t in range(n)])
-    count = 0
+    from segtopo._kind import outside_labels
+
+    count, outside = 0, set()
     for t, labels in enumerate(frames):
         name = names[t] if names is not None else f"frame_{t:03d}"
-        io.write_tissue_analyzer(args.output, name, labels)
+        # the outside of the tissue (a label far larger than a cell along the image edge) is
+        # drawn as membrane-free background, as Tissue Analyzer has it, not as one huge cell
+        found = [lab for lab, _ in outside_labels(labels)]
+        if found:
+            outside.update(found)
+            labels = np.where(np.isin(labels, found), found[0], labels)
+        io.write_tissue_analyzer(args.output, name, labels,
+                                 background=found[0] if found else 0)
         count += 1
+    if outside:
+        print(f"segtopo export: {args.source}: label(s) {sorted(outside)} look like the outside "
+              "of the tissue and were written as background", file=sys.stderr)
     return f"{count} Tissue Analyzer image folder(s) <name>/handCorrection.tif"
 
 
@@ -153,7 +161,9 @@ def _export(args: argparse.Namespace) -> int:
 
     if not args.source.exists():
         raise InputError(f"{args.source}: no such file or folder; check the path")
-    _check_output(args.output, args.source)
+    from segtopo._validate import check_not_input
+
+    check_not_input([args.output], [args.source])
     if args.fmt == "ta":
         what = _ta(args)
     else:
