@@ -1,6 +1,6 @@
 """Coverage of lambda: is the fitted exponent within 2 standard errors of the truth?
 
-Run: python benchmarks/bench_sigma_coverage.py [--no-images]
+Run: python benchmarks/bench_sigma_coverage.py [--no-images] [--few]
 
 For 10 seeds, a synthetic proliferating movie (``synthetic.proliferating_timelapse``, 300 x 360
 px, 12 frames, sigma_n = 0.002 exp(0.4 n) per frame) is tracked (from its ground-truth labels,
@@ -8,6 +8,14 @@ and from its rendered noisy images segmented by ``segtopo.segment``), sigma_n is
 fitted (``stats.sigma_table`` / ``stats.fit_sigma``). Reference in the same run: the fit on
 the ground-truth tracks. Prints the coverage (how many seeds have |lambda - truth| <= 2 SE)
 and writes ``benchmarks/results/sigma_coverage.csv``.
+
+``--few`` measures how the fit behaves with few divisions, which is how the defaults of
+``stats.fit_sigma(min_divisions=15, min_classes=3)`` were chosen: the division counts of the
+true sigma tables of the 10 movies are thinned at random (binomial, keep-probability p from
+0.02 to 0.5, 100 draws each; thinning keeps lambda and scales A), every draw is fitted with
+no minimum, and the coverage of the 2-SE interval, the median and 90th-percentile error of
+lambda are printed by number of divisions, for draws with divisions in >= 3 classes and in
+fewer. Writes ``benchmarks/results/sigma_few.csv``.
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from segtopo import stats, synthetic
@@ -59,5 +68,42 @@ def main(images=True, seeds=range(10)):
     print(f"wrote {out}")
 
 
+def few(seeds=range(10), keep=(0.02, 0.04, 0.06, 0.1, 0.15, 0.2, 0.3, 0.5), draws=100):
+    rng = np.random.default_rng(0)
+    rows = []
+    for seed in seeds:
+        m = synthetic.proliferating_timelapse((300, 360), n_frames=12, seed=seed, render=False)
+        sig = stats.sigma_table(m.tracks, m.divisions)
+        for p in keep:
+            for _ in range(draws):
+                d = rng.binomial(sig["divisions"].to_numpy(), p)
+                f = stats.fit_sigma(sig.assign(divisions=d), min_divisions=1, min_classes=2)
+                rows.append({"seed": seed, "keep": p, "divisions": int(d.sum()),
+                             "classes": int((d > 0).sum()), "success": f["success"],
+                             "lambda_true": m.law["lambda"], "lambda": f["lambda"],
+                             "lambda_se": f["lambda_se"]})
+    t = pd.DataFrame(rows)
+    t = t[t["success"]]
+    t["error"] = (t["lambda"] - t["lambda_true"]).abs()
+    t["covered"] = t["error"] <= 2 * t["lambda_se"]
+    t["bin"] = pd.cut(t["divisions"], [0, 4, 8, 10, 14, 20, 30, 1000])
+    tables = []
+    for three, g in t.groupby(t["classes"] >= 3):
+        print("divisions in >= 3 classes" if three else "divisions in 1-2 classes")
+        s = g.groupby("bin", observed=True).agg(
+            fits=("covered", "size"), coverage_2se=("covered", "mean"),
+            median_se=("lambda_se", "median"), median_error=("error", "median"),
+            q90_error=("error", lambda x: x.quantile(0.9))).round(3)
+        print(s.to_string())
+        tables.append(s.reset_index().assign(three_classes=bool(three),
+                                             bin=lambda x: x["bin"].astype(str)))
+    out = Path(__file__).resolve().parent / "results" / "sigma_few.csv"
+    write_csv(out, pd.concat(tables, ignore_index=True))
+    print(f"wrote {out}")
+
+
 if __name__ == "__main__":
-    main(images="--no-images" not in sys.argv)
+    if "--few" in sys.argv:
+        few()
+    else:
+        main(images="--no-images" not in sys.argv)

@@ -95,7 +95,7 @@ def _fit_line(fit: dict) -> str:
     if not fit:
         return ""
     if not fit.get("success"):
-        return f"lambda not estimated: {fit.get('message', '')}"
+        return f"WARNING: lambda not estimated: {fit.get('message', '')}"
     lam, se = fit.get("lambda"), fit.get("lambda_se")
     lo, hi = fit.get("lambda_ci_low"), fit.get("lambda_ci_high")
     return (f"sigma_n = A exp(lambda n): lambda = {_fmt(lam)} +- {_fmt(se)} (95 % CI "
@@ -105,7 +105,9 @@ def _fit_line(fit: dict) -> str:
 
 def _lambda_line(test: dict) -> str:
     verdict = "consistent" if test.get("consistent") else "NOT consistent"
-    return (f"lambda from the CEDH {_fmt(test.get('lambda_cedh'))} +- "
+    model = test.get("model")
+    model = f" (sigma-weighted {model})" if model == "proliferation" else (f" ({model})" if model else "")
+    return (f"lambda from the CEDH{model} {_fmt(test.get('lambda_cedh'))} +- "
             f"{_fmt(test.get('lambda_cedh_se'))} vs from divisions "
             f"{_fmt(test.get('lambda_divisions'))} +- {_fmt(test.get('lambda_divisions_se'))}: "
             f"{verdict} (p = {_fmt(test.get('p_value'))})")

@@ -34,6 +34,8 @@ __all__ = [
     "aboav_weaire",
     "sigma_table",
     "fit_sigma",
+    "MIN_DIVISIONS",
+    "MIN_DIVISION_CLASSES",
     "a_n_table",
 ]
 
@@ -396,7 +398,16 @@ def sigma_table(
     return out
 
 
-def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
+MIN_DIVISIONS = 15
+"""Fewest divisions :func:`fit_sigma` fits lambda from (see its ``min_divisions``)."""
+
+MIN_DIVISION_CLASSES = 3
+"""Fewest polygon classes with a division :func:`fit_sigma` fits lambda from."""
+
+
+def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
+              min_divisions: int = MIN_DIVISIONS,
+              min_classes: int = MIN_DIVISION_CLASSES) -> dict:
     """Fit sigma_n = A exp(lambda n) to division counts by maximum likelihood.
 
     The model is Poisson with a log link: divisions_n ~ Poisson(cells_n A exp(lambda n)),
@@ -404,12 +415,27 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
     for any counts. ``A`` has a closed form given ``lambda``; ``lambda`` is the root of the
     profile score, found by a bracketed solver.
 
+    The fit refuses too few data: it needs ``min_divisions`` divisions spread over at least
+    ``min_classes`` polygon classes. The defaults (15 in 3) were chosen by measurement
+    (``benchmarks/bench_sigma_coverage.py --few``: the divisions of synthetic movies with
+    a known law, lambda = 0.4, thinned at random). The 2-SE interval keeps its coverage
+    even for a few divisions, but the estimate is then uninformative: with 15-20 divisions
+    in >= 3 classes the median error of lambda is 0.15 and nine fits in ten are within
+    0.40; with 10-14 it is 0.20 (0.48), with 4-8 0.32 (0.70), and with divisions in one or
+    two classes the 2-SE coverage drops to 0.93 at 4-8 divisions. Below the minimum the
+    result has ``success`` False, NaN numbers and a message saying why.
+
     Parameters
     ----------
     sigma : DataFrame
         From :func:`sigma_table`: ``n_neighbors``, ``cells``, ``divisions``.
     confidence : float
         Level of the intervals.
+    min_divisions : int
+        Fewest divisions to fit from.
+    min_classes : int
+        Fewest polygon classes that must hold a division (at least 2: one class has no
+        slope).
 
     Returns
     -------
@@ -418,15 +444,31 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
         ``lambda_ci_high`` (profile likelihood), ``A``, ``log_A_se``, ``n_cells``,
         ``n_divisions``, ``classes_used``, ``deviance``, ``dof``, ``p_value`` (goodness of
         fit, chi-square on the deviance), ``success`` and ``message``. Where lambda cannot
-        be estimated (fewer than two classes with cells, no divisions, or divisions only in
-        the extreme class) the numbers are NaN and ``success`` is False, with the reason.
+        be estimated (fewer than two classes with cells, too few divisions or too few
+        classes with divisions, or divisions only in the extreme class) the numbers are NaN
+        and ``success`` is False, with the reason.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> one = pd.DataFrame({"n_neighbors": [5, 6, 7], "cells": [300, 500, 200],
+    ...                     "divisions": [0, 1, 0]})
+    >>> fit = fit_sigma(one)
+    >>> fit["success"], fit["lambda"]
+    (False, nan)
+    >>> print(fit["message"])
+    too few divisions to fit lambda: 1 division in 1 polygon class; the fit needs >= 15 divisions in >= 3 classes (min_divisions, min_classes)
     """
     _require(sigma, [C.N_NEIGHBORS, C.CELLS, C.DIVISIONS], name="sigma table")
+    for name, v, least in (("min_divisions", min_divisions, 1), ("min_classes", min_classes, 2)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+            raise InputError(f"{name} must be a whole number >= {least}, got {v!r}")
     t = sigma[sigma[C.CELLS] > 0]
     n = t[C.N_NEIGHBORS].to_numpy(float)
     c = t[C.CELLS].to_numpy(float)
     d = t[C.DIVISIONS].to_numpy(float)
-    base = {"n_cells": int(c.sum()), "n_divisions": int(d.sum()), "classes_used": len(t)}
+    base = {"n_cells": int(c.sum()), "n_divisions": int(d.sum()), "classes_used": len(t),
+            "classes_with_divisions": int((d > 0).sum())}
     nan = {"lambda": np.nan, "lambda_se": np.nan, "lambda_ci_low": np.nan,
            "lambda_ci_high": np.nan, "A": np.nan, "log_A_se": np.nan, "deviance": np.nan,
            "dof": max(len(t) - 2, 0), "p_value": np.nan}
@@ -436,6 +478,13 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
     if d.sum() == 0:
         return {**nan, **base, "success": False,
                 "message": "no divisions observed: lambda cannot be estimated"}
+    n_div, n_cls = int(d.sum()), int((d > 0).sum())
+    if n_div < min_divisions or n_cls < min_classes:
+        return {**nan, **base, "success": False,
+                "message": f"too few divisions to fit lambda: {n_div} division"
+                           f"{'s' if n_div != 1 else ''} in {n_cls} polygon class"
+                           f"{'es' if n_cls != 1 else ''}; the fit needs >= {min_divisions} "
+                           f"divisions in >= {min_classes} classes (min_divisions, min_classes)"}
     n0 = np.sum(c * n) / c.sum()  # centre n for numerical conditioning
     x = n - n0
 

@@ -128,3 +128,32 @@ def test_track_reads_a_ctc_folder_as_lineage_unless_retrack(tmp_path, capsys):
     assert main(["track", str(tmp_path / "gt"), "-o", str(tmp_path / "b"), "--retrack",
                  "--no-figures"]) == 0
     assert (tmp_path / "b" / "res_track.txt").is_file()
+
+
+def _grid_movie(n_frames=4, split_at=1):
+    """Rectangular cells (6 x 8 of 20 x 24 px); the cell in row 2, column 3 splits once."""
+    yy, xx = np.mgrid[0:120, 0:192]
+    base = (yy // 20) * 8 + xx // 24 + 1
+    frames = []
+    for t in range(n_frames):
+        lab = base.copy()
+        if t >= split_at:
+            lab[(base == 2 * 8 + 3 + 1) & (xx % 24 >= 12)] = 100
+        frames.append(lab.astype(np.uint16))
+    return np.stack(frames)
+
+
+def test_one_division_gives_no_lambda_and_a_warning(tmp_path, capsys):
+    path = tmp_path / "one.tif"
+    io.write_labels(path, _grid_movie())
+    out = tmp_path / "out"
+    assert main(["track", str(path), "-o", str(out), "--no-figures"]) == 0
+    div = pd.read_csv(out / "divisions.csv")
+    assert len(div) == 1 and not div["mother_is_border"].iloc[0]
+    fit = json.loads((out / "sigma_fit.json").read_text())
+    assert fit["success"] is False and fit["lambda"] is None and fit["lambda_se"] is None
+    assert fit["n_divisions"] == 1
+    assert "too few divisions" in fit["message"]
+    cap = capsys.readouterr()
+    assert "lambda not estimated" in cap.out and "lambda =" not in cap.out
+    assert "warning: lambda not estimated: too few divisions" in cap.err

@@ -548,3 +548,28 @@ def test_cache_keys_follow_the_source_code(tmp_path, small_scene, monkeypatch):
     edited = pipeline.run_batch(small_scene, tmp_path / "out", workers=1)
     assert not any(c for st in _stage_records(edited).values() for c in st.values())
     assert first.manifest["segtopo_code"] == v != edited.manifest["segtopo_code"]
+
+
+def test_lambda_test_always_uses_sigma_weighted_proliferation(tmp_path):
+    """The CEDH-vs-divisions test names its model and is proliferation whatever is listed."""
+    import json
+
+    import pandas as pd
+
+    from segtopo.pipeline.summary import _lambda_test
+
+    obs = pd.DataFrame({"n_neighbors": [4, 5, 6, 7, 8, 9],
+                        "count": [30, 250, 450, 200, 50, 10]})
+    spec = {"names": ["gibson", "proliferation_t1"], "params": {}, "fit": True}
+    (tmp_path / "sigma_fit.json").write_text(json.dumps(
+        {"success": True, "lambda": 0.4, "lambda_se": 0.1}))
+    _lambda_test(tmp_path, obs, (4, 9), spec, None)
+    test = json.loads((tmp_path / "lambda_test.json").read_text())
+    assert test["model"] == "proliferation" and "sigma-weighted" in test["model_description"]
+    assert test["lambda_divisions"] == 0.4 and np.isfinite(test["lambda_cedh"])
+    # no test from a failed sigma fit (too few divisions)
+    (tmp_path / "lambda_test.json").unlink()
+    (tmp_path / "sigma_fit.json").write_text(json.dumps(
+        {"success": False, "lambda": None, "message": "too few divisions"}))
+    _lambda_test(tmp_path, obs, (4, 9), spec, None)
+    assert not (tmp_path / "lambda_test.json").exists()

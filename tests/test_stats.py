@@ -124,8 +124,8 @@ def test_sigma_fit_reports_failure_instead_of_inventing_lambda():
                           "divisions": [0, 0, 0]})
     fit = stats.fit_sigma(sigma)
     assert not fit["success"] and np.isnan(fit["lambda"]) and "no divisions" in fit["message"]
-    one_end = sigma.assign(divisions=[0, 0, 4])
-    assert "diverges" in stats.fit_sigma(one_end)["message"]
+    one_end = sigma.assign(divisions=[0, 0, 40])  # lambda would diverge: one class
+    assert "in 1 polygon class" in stats.fit_sigma(one_end)["message"]
 
 
 def test_a_n_counts_gains_and_losses_per_cell_frame():
@@ -158,3 +158,30 @@ def test_duplicate_track_frames_are_an_error():
                            "n_neighbors": [6, 6], "is_border": [False, False]})
     with pytest.raises(InputError, match="appears twice"):
         stats.sigma_table(tracks)
+
+
+def test_sigma_fit_refuses_too_few_divisions_and_says_why():
+    cells = [400, 900, 1200, 600, 200]
+    sigma = pd.DataFrame({"n_neighbors": [4, 5, 6, 7, 8], "cells": cells,
+                          "divisions": [0, 0, 1, 0, 0]})
+    fit = stats.fit_sigma(sigma)
+    assert fit["success"] is False and np.isnan(fit["lambda"]) and np.isnan(fit["lambda_se"])
+    assert "too few divisions" in fit["message"] and "1 division in 1 polygon class" in fit["message"]
+    assert fit["n_divisions"] == 1 and fit["classes_with_divisions"] == 1
+    # enough divisions but in two classes only
+    two = sigma.assign(divisions=[0, 0, 12, 8, 0])
+    fit = stats.fit_sigma(two)
+    assert not fit["success"] and "in 2 polygon classes" in fit["message"]
+    # the minimum itself fits
+    ok = sigma.assign(divisions=[0, 3, 6, 4, 2])
+    assert stats.fit_sigma(ok)["success"]
+    assert not stats.fit_sigma(ok, min_divisions=16)["success"]
+
+
+@pytest.mark.parametrize("kw", [{"min_divisions": 0}, {"min_classes": 1},
+                                {"min_divisions": 2.5}, {"min_classes": True}])
+def test_sigma_fit_minimum_options_are_checked(kw):
+    sigma = pd.DataFrame({"n_neighbors": [5, 6, 7], "cells": [10, 10, 10],
+                          "divisions": [1, 2, 3]})
+    with pytest.raises(InputError, match="must be a whole number"):
+        stats.fit_sigma(sigma, **kw)

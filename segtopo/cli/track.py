@@ -102,16 +102,19 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def _summary(args: argparse.Namespace, path: Path, res) -> int:
-    from segtopo import stats
+    import json
 
     n_tracks = res.tracks["track_id"].nunique()
-    fit = stats.fit_sigma(stats.sigma_table(res.tracks, lookback=args.lookback))
+    with open(Path(args.output) / "sigma_fit.json") as fh:  # the fit the folder holds
+        fit = json.load(fh)
     lam = (f"lambda = {fit['lambda']:.3f} +- {fit['lambda_se']:.3f}" if fit["success"]
-           else f"lambda not estimated ({fit['message']})")
+           else "lambda not estimated")
     print(
         f"{path}: {res.tracks['frame'].nunique()} frames, {n_tracks} tracks, "
         f"{len(res.divisions)} divisions, {len(res.t1)} T1 edge changes; {lam}; "
         f"wrote {args.output}",
         file=sys.stdout,
     )
+    if not fit["success"]:
+        print(f"segtopo track: warning: lambda not estimated: {fit['message']}", file=sys.stderr)
     return 0

@@ -124,7 +124,7 @@ def _run_models(outdir: Path, plan: Plan) -> list[str]:
         obs = observed[(observed[C.N_NEIGHBORS] >= lo) & (observed[C.N_NEIGHBORS] <= hi)]
         if int(obs[C.COUNT].sum()) == 0:
             obs = None
-    rows, states, curves = [], [], {}
+    rows, states, curves, fits = [], [], {}, {}
     for name in spec["names"]:
         fixed = dict(spec["params"].get(name, {}))
         res = M.solve(name, classes=(lo, hi), **fixed)
@@ -151,13 +151,9 @@ def _run_models(outdir: Path, plan: Plan) -> list[str]:
                                             "g_pvalue", "loglik", "loglik_saturated")
                          if k in fit})
             rows.append(frow)
-            if fit["parameter"] == "lambda" and (summary / "sigma_fit.json").is_file():
-                with open(summary / "sigma_fit.json") as fh:
-                    sfit = json.load(fh)
-                if sfit.get("success") and sfit.get("lambda") is not None:
-                    test = CMP.compare_lambda(fit, sfit)
-                    write_json(summary / "lambda_test.json",
-                               _json_clean({**test, "model": name}))
+            fits[name] = fit
+    if spec.get("fit") and obs is not None:
+        _lambda_test(summary, obs, (lo, hi), spec, fits.get("proliferation"))
     classes = np.arange(lo, hi + 1)
     for label, p in curves.items():
         states.append(pd.DataFrame({"model": label, C.N_NEIGHBORS: classes, C.FRACTION: p}))
@@ -177,6 +173,33 @@ def _run_models(outdir: Path, plan: Plan) -> list[str]:
     if (summary / "lambda_test.json").is_file():
         out.append("lambda_test.json")
     return out
+
+
+def _lambda_test(summary: Path, obs, classes, spec: dict, fit) -> None:
+    """lambda from the CEDH vs from divisions, always with sigma-weighted proliferation.
+
+    The CEDH fit is the scene's ``proliferation`` fit when it lists that model, else one
+    made here with the scene's parameters for it (whatever other models the scene lists:
+    the test is of sigma_n = exp(lambda n) weighting which cells divide).
+    """
+    from segtopo import compare as CMP
+
+    if not (summary / "sigma_fit.json").is_file():
+        return
+    with open(summary / "sigma_fit.json") as fh:
+        sfit = json.load(fh)
+    if not sfit.get("success") or sfit.get("lambda") is None:
+        return
+    if fit is None:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)  # scipy's bounded Brent
+            fit = CMP.fit_model(obs, "proliferation", classes=classes,
+                                params=dict(spec["params"].get("proliferation", {})))
+    test = CMP.compare_lambda(fit, sfit)
+    write_json(summary / "lambda_test.json", _json_clean(
+        {**test, "model": "proliferation",
+         "model_description": "sigma-weighted proliferation: dividing cells chosen with "
+                              "weight sigma_n = exp(lambda n)"}))
 
 
 def _run_simulation(folder: Path, spec: dict, dpi: int) -> list[str]:
