@@ -269,11 +269,15 @@ def aboav_weaire(cells: pd.DataFrame, pairs: pd.DataFrame) -> tuple[pd.DataFrame
 # --------------------------------------------------------------------------- time-lapse
 
 
-def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int):
+def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int, *, unconfirmed=(),
+                           censor: int = 0):
     """Per cell-frame: class (``lookback`` frames back), border flag, and fate at t+1.
 
     Returns the cell-frames whose fate at t+1 is observed: the same track continues at t+1
     (``divides`` False) or the track ends at t and its daughters start at t+1 (True).
+    Mothers (track ids) in ``unconfirmed`` have no observed fate at their last frame; the
+    cell-frames of the last ``censor`` frame intervals (t + 1 > last frame - censor) are
+    left out for every cell.
     """
     _require(tracks, [C.FRAME, C.TRACK_ID, C.PARENT_TRACK_ID, C.N_NEIGHBORS, C.IS_BORDER],
              name="tracks")
@@ -315,6 +319,10 @@ def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int):
     divides_tracks = set(mother_end.index[(div_after.to_numpy() == mother_end.to_numpy() + 1)])
     divides = last & np.isin(tid, list(divides_tracks))
     observed = (same_next | divides) & ok
+    if len(unconfirmed):
+        observed &= ~(divides & np.isin(tid, np.asarray(list(unconfirmed), np.int64)))
+    if censor and frame.size:
+        observed &= frame + 1 <= frame.max() - int(censor)
     return pd.DataFrame(
         {C.FRAME: frame, C.TRACK_ID: tid, C.N_NEIGHBORS: n_cls, C.IS_BORDER: border,
          "divides": divides, "continues": same_next}
@@ -330,6 +338,7 @@ def sigma_table(
     frame_interval: float | None = None,
     interior_only: bool = True,
     confidence: float = 0.95,
+    censor: int | None = None,
 ) -> pd.DataFrame:
     """sigma_n: the fraction of n-sided cells that divide, per frame interval.
 
@@ -347,8 +356,16 @@ def sigma_table(
         parent; daughters carry new track ids, the Cell Tracking Challenge convention),
         ``n_neighbors``, ``is_border``.
     divisions : DataFrame, optional
-        Not needed (divisions are read from the parent links); when given, its number of
-        rows is checked against the parent links.
+        Divisions are read from the parent links. When the divisions table has a
+        ``confirmed`` column (``segtopo.track``), only confirmed divisions count: the mother
+        of an unconfirmed one (segmentation flicker, or no mitotic evidence) has no observed
+        fate in its last frame and is no trial.
+    censor : int, optional
+        Frame intervals at the end of the movie left out for every cell: a division there
+        cannot yet be checked against merging back, so neither it nor the cells that did
+        not divide count, and the rate is not biased. Default: 1 when ``divisions`` has a
+        ``confirmed`` column (the default check of ``segtopo.track`` looks 2 frames from
+        the division on), else 0.
     classes : (int, int), optional
         Rows to report; by default 4..9 widened to every class observed.
     lookback : int
@@ -366,7 +383,17 @@ def sigma_table(
         Columns ``n_neighbors``, ``cells`` (trials), ``divisions``, ``fraction``
         (divisions / cells), ``ci_low``, ``ci_high`` (and the per-hour rates).
     """
-    cf = _cell_frames_with_fate(tracks, lookback)
+    unconfirmed = ()
+    has_confirmed = divisions is not None and "confirmed" in divisions.columns
+    if has_confirmed:
+        flag = divisions["confirmed"].astype(str).str.lower().isin(["true", "1"])
+        unconfirmed = divisions.loc[~flag, C.PARENT_TRACK_ID].to_numpy(np.int64)
+    if censor is None:
+        censor = 1 if has_confirmed else 0
+    if isinstance(censor, bool) or int(censor) != censor or censor < 0:
+        raise InputError(f"censor must be a whole number of frame intervals >= 0, got "
+                         f"{censor!r}")
+    cf = _cell_frames_with_fate(tracks, lookback, unconfirmed=unconfirmed, censor=int(censor))
     if interior_only:
         cf = cf[~cf[C.IS_BORDER]]
     cf = cf[cf[C.N_NEIGHBORS] >= 0]

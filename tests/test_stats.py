@@ -185,3 +185,27 @@ def test_sigma_fit_minimum_options_are_checked(kw):
                           "divisions": [1, 2, 3]})
     with pytest.raises(InputError, match="must be a whole number"):
         stats.fit_sigma(sigma, **kw)
+
+
+def test_sigma_counts_confirmed_divisions_only_and_censors_the_end():
+    # track 2 divides into 3, 4 after frame 1; track 5 "divides" into 6, 7 (unconfirmed)
+    tracks = pd.DataFrame({
+        "frame":           [0, 1, 2, 3, 0, 1, 2, 3, 2, 3, 0, 1, 2, 3, 2, 3],
+        "track_id":        [1, 1, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7],
+        "parent_track_id": [0, 0, 0, 0, 0, 0, 2, 2, 2, 2, 0, 0, 5, 5, 5, 5],
+        "n_neighbors":     6,
+        "is_border":       False,
+    })
+    divisions = pd.DataFrame({"frame": [2, 2], "parent_track_id": [2, 5],
+                              "daughter_a": [3, 6], "daughter_b": [4, 7],
+                              "confirmed": [True, False]})
+    plain = stats.sigma_table(tracks).set_index("n_neighbors")
+    assert plain.divisions[6] == 2
+    sig = stats.sigma_table(tracks, divisions, censor=0).set_index("n_neighbors")
+    # trials: track 1 f0-2, track 2 f0-1, track 5 f0 (its last frame is no trial), 3/4/6/7 f2
+    assert sig.divisions[6] == 1 and sig.cells[6] == 3 + 2 + 1 + 4
+    # default censor = 1: the last interval (2 -> 3) is no trial for anyone
+    cen = stats.sigma_table(tracks, divisions).set_index("n_neighbors")
+    assert cen.divisions[6] == 1 and cen.cells[6] == 2 + 2 + 1
+    with pytest.raises(InputError, match="censor must be"):
+        stats.sigma_table(tracks, divisions, censor=-1)

@@ -1,0 +1,147 @@
+"""Evidence for divisions: is a split seen by the tracker a mitosis or segmentation flicker?
+
+:func:`division_evidence` takes the tables of a tracked movie and adds, per division, what
+the movie shows of it:
+
+* ``enlargement``: the mother's largest area in the last two frames before the division over
+  the median area of the interior cells of that frame. A mitotic cell rounds up and grows
+  (on the embryo epidermis to 1,100-2,000 px against about 400 for an ordinary cell, on the
+  wing disc to about 6 x the median); two ordinary neighbours merged by the segmentation
+  for a frame are about 2 x, a piece cut off a cell about 1 x.
+* ``merged_back``: within ``persistence`` frames of the division one daughter vanishes and
+  the other takes (>= 75 % of) the area both had: the split was a membrane seen for a
+  frame, not a division.
+* ``confidence`` (0..1): the two above and whether the new junction between the daughters
+  lengthens in the next frame, as it does after a cytokinesis (weights 2 : 2 : 1),
+  halved when the daughters merge back.
+* ``confirmed``: the division counts (sigma_n, the CTC lineage): not merged back, and with
+  ``evidence="mitotic"`` (the default) an enlarged mother (``enlargement >=
+  min_enlargement``); with ``evidence="persistence"`` both daughters seen in the
+  ``persistence`` frames from the division on (as far as the movie goes) instead, for
+  movies whose cells do not round up (such as the synthetic ones).
+
+Near the end of the movie the check for merging back sees fewer frames; the sigma_n table
+leaves those frame intervals out for every cell (``stats.sigma_table``, ``censor``), so
+the divisions that cannot be checked neither count nor bias the rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from segtopo import _columns as C
+from segtopo._validate import InputError
+
+EVIDENCE_COLUMNS = ("enlargement", "merged_back", "confidence", "confirmed")
+"""Columns :func:`division_evidence` adds to the divisions table."""
+
+EVIDENCE_KINDS = ("mitotic", "persistence")
+
+MERGE_BACK_SHARE = 0.75  # a lone daughter holding this share of both daughters' area
+
+
+def _check(persistence, min_enlargement, evidence):
+    if evidence not in EVIDENCE_KINDS:
+        raise InputError(f"unknown division evidence {evidence!r}; valid values are: "
+                         + ", ".join(repr(k) for k in EVIDENCE_KINDS))
+    if isinstance(persistence, bool) or not isinstance(persistence, (int, np.integer)) \
+            or persistence < 1:
+        raise InputError(f"division persistence must be a whole number of frames >= 1, got "
+                         f"{persistence!r}")
+    if not (np.isfinite(min_enlargement) and min_enlargement >= 1):
+        raise InputError(f"min_enlargement must be a number >= 1 (mother area over the "
+                         f"median cell), got {min_enlargement!r}")
+
+
+def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
+                      pairs: pd.DataFrame | None = None, *, persistence: int = 2,
+                      min_enlargement: float = 2.5, evidence: str = "mitotic",
+                      n_frames: int | None = None) -> pd.DataFrame:
+    """Return ``divisions`` with ``enlargement``, ``merged_back``, ``confidence``, ``confirmed``.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``frame``, ``track_id``, ``area``, ``is_border`` per cell and frame.
+    divisions : DataFrame
+        ``frame`` (first frame of the daughters), ``parent_track_id``, ``daughter_a``,
+        ``daughter_b``.
+    pairs : DataFrame, optional
+        Neighbour pairs in track ids (``frame``, ``track_a``, ``track_b``, ``contact``);
+        without them the junction term of the confidence is 0.5.
+    persistence : int
+        Frames from the division on (its first frame included) in which the daughters
+        must not merge back (and, with ``evidence="persistence"``, must both be seen).
+    min_enlargement : float
+        Smallest mother area, over the median interior cell, of a mitotic mother.
+    evidence : {"mitotic", "persistence"}
+        What confirms a division besides not merging back (see the module docstring).
+    n_frames : int, optional
+        Frames in the movie (default: the last frame of ``tracks`` + 1).
+
+    Returns
+    -------
+    DataFrame
+        A copy of ``divisions`` with the four columns added.
+    """
+    _check(persistence, min_enlargement, evidence)
+    out = divisions.copy()
+    if len(out) == 0:
+        return out.assign(enlargement=pd.Series(dtype=float),
+                          merged_back=pd.Series(dtype=bool),
+                          confidence=pd.Series(dtype=float), confirmed=pd.Series(dtype=bool))
+    last = int(tracks[C.FRAME].max()) if n_frames is None else int(n_frames) - 1
+    area = tracks.set_index([C.TRACK_ID, C.FRAME])[C.AREA]
+    area = area[~area.index.duplicated()]
+    median = tracks[~tracks[C.IS_BORDER].astype(bool)].groupby(C.FRAME)[C.AREA].median()
+
+    def lookup(tid, frame):
+        idx = pd.MultiIndex.from_arrays([np.asarray(tid, np.int64), np.asarray(frame, np.int64)])
+        return area.reindex(idx).to_numpy(float)
+
+    f = out[C.FRAME].to_numpy(np.int64)
+    mother = out[C.PARENT_TRACK_ID].to_numpy(np.int64)
+    da = out["daughter_a"].to_numpy(np.int64)
+    db = out["daughter_b"].to_numpy(np.int64)
+    m1, m2 = lookup(mother, f - 1), lookup(mother, f - 2)
+    med = median.reindex(f - 1).to_numpy(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        enlargement = np.fmax(m1, m2) / med
+    a0, b0 = np.nan_to_num(lookup(da, f)), np.nan_to_num(lookup(db, f))
+    both0 = a0 + b0
+    merged = np.zeros(len(out), bool)
+    seen = np.ones(len(out), np.int64)  # frames both daughters are seen, from f on
+    counting = np.ones(len(out), bool)
+    for k in range(1, int(persistence)):
+        a, b = np.nan_to_num(lookup(da, f + k)), np.nan_to_num(lookup(db, f + k))
+        inside = f + k <= last
+        merged |= inside & ((a > 0) != (b > 0)) & (np.maximum(a, b) >= MERGE_BACK_SHARE * both0)
+        counting &= inside & (a > 0) & (b > 0)
+        seen += counting
+    window = np.minimum(int(persistence), last - f + 1)  # frames the movie has to show
+    # the new junction: contact between the daughters at f and f + 1
+    junction = np.full(len(out), 0.5)
+    if pairs is not None and len(pairs):
+        pk = pairs.set_index([C.FRAME, "track_a", "track_b"])[C.CONTACT]
+        pk = pk[~pk.index.duplicated()]
+        lo, hi = np.minimum(da, db), np.maximum(da, db)
+
+        def contact(frame):
+            idx = pd.MultiIndex.from_arrays([frame, lo, hi])
+            return pk.reindex(idx).to_numpy(float)
+
+        c0, c1 = contact(f), contact(f + 1)
+        known = np.isfinite(c0) & np.isfinite(c1) & (c0 > 0)
+        junction[known] = np.clip(c1[known] / c0[known], 0.0, 1.0)
+        junction[np.isfinite(c0) & ~np.isfinite(c1) & (f + 1 <= last)] = 0.0
+    s_enl = np.clip((np.nan_to_num(enlargement, nan=1.0) - 1) / (min_enlargement - 1 or 1), 0, 1)
+    s_keep = np.where(merged, 0.0, seen / np.maximum(window, 1))
+    confidence = (2 * s_enl + 2 * np.clip(s_keep, 0, 1) + junction) / 5
+    confidence = np.where(merged, 0.5 * confidence, confidence)  # merging back speaks loudest
+    if evidence == "mitotic":
+        confirmed = ~merged & (np.nan_to_num(enlargement) >= min_enlargement)
+    else:
+        confirmed = ~merged & (seen >= window)
+    return out.assign(enlargement=enlargement, merged_back=merged,
+                      confidence=np.round(confidence, 4), confirmed=confirmed)

@@ -1,0 +1,76 @@
+"""Division evidence: enlarged mothers, daughters that merge back, confidence, confirmed."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from segtopo._evidence import division_evidence
+from segtopo._validate import InputError
+
+
+def _movie(mother_area, *, merge_back=False, n_frames=5, split=2):
+    """Ten ordinary cells of 400 px plus a mother (track 1) dividing into 2 and 3 at ``split``."""
+    rows = []
+    for t in range(n_frames):
+        for k in range(10, 20):
+            rows.append((t, k, 400))
+        if t < split:
+            rows.append((t, 1, mother_area if t == split - 1 else 400))
+        else:
+            half = mother_area // 2
+            if merge_back and t > split:
+                rows.append((t, 2, mother_area))
+            else:
+                rows += [(t, 2, half), (t, 3, half)]
+    tracks = pd.DataFrame(rows, columns=["frame", "track_id", "area"]).assign(is_border=False)
+    divisions = pd.DataFrame({"frame": [split], "parent_track_id": [1], "daughter_a": [2],
+                              "daughter_b": [3]})
+    return tracks, divisions
+
+
+def test_an_enlarged_mother_whose_daughters_stay_apart_is_confirmed():
+    tracks, divisions = _movie(1200)
+    d = division_evidence(tracks, divisions)
+    assert d["enlargement"].iloc[0] == pytest.approx(3.0)
+    assert d["confirmed"].iloc[0] and not d["merged_back"].iloc[0]
+    assert 0.7 <= d["confidence"].iloc[0] <= 1
+    assert list(d.columns[-4:]) == ["enlargement", "merged_back", "confidence", "confirmed"]
+
+
+def test_an_ordinary_cell_split_in_two_is_not_a_mitosis():
+    tracks, divisions = _movie(420)
+    d = division_evidence(tracks, divisions)
+    assert not d["confirmed"].iloc[0] and d["enlargement"].iloc[0] < 1.1
+    # without the mitotic requirement (cells that do not round up) it counts
+    assert division_evidence(tracks, divisions, evidence="persistence")["confirmed"].iloc[0]
+
+
+def test_daughters_that_merge_back_are_flicker_not_a_division():
+    tracks, divisions = _movie(1200, merge_back=True)
+    d = division_evidence(tracks, divisions)
+    assert d["merged_back"].iloc[0] and not d["confirmed"].iloc[0]
+    assert d["confidence"].iloc[0] < 0.5
+    # persistence 1 looks at the division frame only: nothing to merge back into
+    assert division_evidence(tracks, divisions, persistence=1)["confirmed"].iloc[0]
+
+
+def test_a_division_into_the_last_frame_is_judged_on_what_the_movie_shows():
+    tracks, divisions = _movie(1200, n_frames=3, split=2)
+    d = division_evidence(tracks, divisions)
+    assert d["confirmed"].iloc[0]
+    assert division_evidence(tracks, divisions, evidence="persistence")["confirmed"].iloc[0]
+
+
+def test_no_divisions_gives_the_columns():
+    tracks, divisions = _movie(1200)
+    d = division_evidence(tracks, divisions.iloc[:0])
+    assert len(d) == 0 and {"confidence", "confirmed"} <= set(d.columns)
+
+
+@pytest.mark.parametrize("kw, match", [({"evidence": "round"}, "unknown division evidence"),
+                                       ({"persistence": 0}, "whole number"),
+                                       ({"min_enlargement": 0.5}, "min_enlargement")])
+def test_bad_options_are_clear_errors(kw, match):
+    tracks, divisions = _movie(1200)
+    with pytest.raises(InputError, match=match):
+        division_evidence(tracks, divisions, **kw)
