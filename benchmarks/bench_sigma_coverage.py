@@ -43,12 +43,14 @@ def main(images=True, seeds=range(10)):
         m = synthetic.proliferating_timelapse((300, 360), n_frames=12, seed=seed, render=images)
         lam = m.law["lambda"]
         sources = {"truth": (m.tracks, m.divisions)}
-        res = track(m.labels)
+        # the synthetic cells divide without rounding up: divisions are confirmed by
+        # persistence (daughters seen 2 frames without merging back), not by enlargement
+        res = track(m.labels, division_evidence="persistence")
         sources["tracked_labels"] = (res.tracks, res.divisions)
         if images:
             from segtopo.segment import segment_stack
 
-            res_img = track(segment_stack(m.images))
+            res_img = track(segment_stack(m.images), division_evidence="persistence")
             sources["tracked_images"] = (res_img.tracks, res_img.divisions)
         for name, (tr, dv) in sources.items():
             f = fit(tr, dv)

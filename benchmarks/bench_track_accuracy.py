@@ -6,7 +6,9 @@ Each seed: ``synthetic.proliferating_timelapse((300, 360), n_frames=10, sigma_A=
 sigma_lambda=0.5)`` (about 100 divisions), tracked (1) from its ground-truth labels and (2)
 from its rendered noisy membrane images segmented by ``segtopo.segment.segment_stack``. The
 ground truth itself is scored too (reference: must give 1.0). Division F1 allows one frame of
-tolerance (CTC ``BC(1)``). Writes ``benchmarks/results/track_accuracy.csv``.
+tolerance (CTC ``BC(1)``). Every division call is scored, and the confirmed ones alone (the
+lineage of ``res_track.txt``; the synthetic cells do not round up, so divisions are
+confirmed by persistence: ``track(..., division_evidence="persistence")``). Writes ``benchmarks/results/track_accuracy.csv``.
 """
 
 from __future__ import annotations
@@ -21,13 +23,19 @@ from segtopo import lineage, synthetic
 from segtopo._atomic import write_csv
 from segtopo.segment import segment_stack
 from segtopo.track import track
+from segtopo.track.folders import confirmed_lineage
 
 
 def score(frames_iter, gt_dir, work):
+    """Scores of every division call, and of the confirmed ones (``res_track.txt``)."""
     frames = []
-    res = track(frames_iter, on_frame=lambda t, f: frames.append(f), frame_ids="ctc")
-    lineage.write_ctc(work, frames, res.tracks)
-    return lineage.evaluate_ctc(work, gt_dir)
+    # synthetic cells divide without rounding up: confirmation by persistence
+    res = track(frames_iter, on_frame=lambda t, f: frames.append(f), frame_ids="ctc",
+                division_evidence="persistence")
+    lineage.write_ctc(work / "all", frames, res.tracks)
+    lineage.write_ctc(work / "confirmed", frames, confirmed_lineage(res.tracks, res.divisions))
+    return (lineage.evaluate_ctc(work / "all", gt_dir),
+            lineage.evaluate_ctc(work / "confirmed", gt_dir))
 
 
 def main(n_seeds=6):
@@ -39,9 +47,12 @@ def main(n_seeds=6):
             tmp = Path(tmp)
             lineage.write_ctc(tmp / "gt", list(m.track_id_frames()), m.tracks, ground_truth=True)
             lineage.write_ctc(tmp / "self", list(m.track_id_frames()), m.tracks)
-            runs = {"ground truth (reference)": lineage.evaluate_ctc(tmp / "self", tmp / "gt"),
-                    "from GT labels": score(m.labels, tmp / "gt", tmp / "lab"),
-                    "from noisy images": score(segment_stack(m.images), tmp / "gt", tmp / "img")}
+            runs = {"ground truth (reference)": lineage.evaluate_ctc(tmp / "self", tmp / "gt")}
+            for name, frames in (("GT labels", m.labels),
+                                 ("noisy images", segment_stack(m.images))):
+                every, confirmed = score(frames, tmp / "gt", tmp / name.replace(" ", "_"))
+                runs[f"from {name}, all calls"] = every
+                runs[f"from {name}, confirmed"] = confirmed
         for name, s in runs.items():
             rows.append({"seed": seed, "source": name, **s})
     table = pd.DataFrame(rows)

@@ -14,7 +14,8 @@ Run: python benchmarks/eval_real_divisions.py [--from-embryo OUTDIR]
   real division two or three times). Precision = events found (true or unsure) / (events
   found + calls at no event); recall = true events found / true events.
 * Wing disc (both 16-bit stacks, 11 frames): how many divisions, how many with interior
-  mothers, and whether the visible division (frame 9, mother at (56, 119)) is found.
+  mothers, and whether the visible division (frame 9, mother at (56, 119) in the
+  projection, (35, 136) in the registered stack) is found.
 
 Prints both for all division calls and for the confirmed ones, and writes
 ``benchmarks/results/real_divisions.csv``.
@@ -56,15 +57,10 @@ def score(calls: pd.DataFrame, events: pd.DataFrame, *, tol_frames=1, radius=25.
 
 
 def _track(frames):
-    from segtopo._evidence import division_evidence
     from segtopo.segment import segment_stack
     from segtopo.track import track
 
-    res = track(segment_stack(frames))
-    div = res.divisions
-    if "confirmed" not in div.columns:
-        div = division_evidence(res.tracks, div, res.pairs)
-    return div
+    return track(segment_stack(frames)).divisions
 
 
 def embryo(from_dir=None) -> list[dict]:
@@ -74,9 +70,10 @@ def embryo(from_dir=None) -> list[dict]:
     if from_dir:
         div = pd.read_csv(Path(from_dir) / "divisions.csv")
         if "confirmed" not in div.columns:
-            from segtopo._evidence import division_evidence
+            from segtopo.track.evidence import division_evidence
 
             div = division_evidence(pd.read_csv(Path(from_dir) / "tracks.csv"), div)
+        div = div.astype({"confirmed": bool})
     else:
         files = sorted((DATA / "embryo_epidermis" / "image_data").glob("CropStack*.tif"))
         div = _track(np.stack([tifffile.imread(f) for f in files]))
@@ -95,12 +92,15 @@ def wing() -> list[dict]:
     import tifffile
 
     rows = []
-    for stack in ("derived_ProjIm_TYX.tif", "derived_RegIm_TYX.tif"):
+    # the visible division: frame 9, the mother at (56, 119) in the projection and at
+    # (35, 136) in the registered stack (the same 1,441 px cell, moved by the registration)
+    for stack, (vy, vx) in (("derived_ProjIm_TYX.tif", (56, 119)),
+                            ("derived_RegIm_TYX.tif", (35, 136))):
         div = _track(tifffile.imread(DATA / "wing_disc_16bit_timelapse" / stack))
         for name, d in (("all calls", div), ("confirmed", div[div["confirmed"]])):
             interior = d[~d["mother_is_border"].astype(bool)]
-            visible = bool(((d["frame"] - 9).abs() <= 1).to_numpy()
-                           @ (np.hypot(d["y"] - 56, d["x"] - 119) <= 15).to_numpy())
+            visible = bool((((d["frame"] - 9).abs() <= 1)
+                            & (np.hypot(d["y"] - vy, d["x"] - vx) <= 15)).any())
             rows.append({"movie": stack, "divisions": name, "calls": len(d),
                          "interior": len(interior), "visible_found": visible})
             print(f"wing {stack}, {name:9s}: {len(d)} divisions, {len(interior)} interior "

@@ -131,14 +131,19 @@ def test_track_reads_a_ctc_folder_as_lineage_unless_retrack(tmp_path, capsys):
 
 
 def _grid_movie(n_frames=4, split_at=1):
-    """Rectangular cells (6 x 8 of 20 x 24 px); the cell in row 2, column 3 splits once."""
+    """Rectangular cells (6 x 8 of 20 x 24 px) and one mitotic cell of four cells' area.
+
+    The enlarged cell (rows 2-3, columns 3-4) splits into two halves at ``split_at``.
+    """
     yy, xx = np.mgrid[0:120, 0:192]
     base = (yy // 20) * 8 + xx // 24 + 1
+    big = (yy >= 40) & (yy < 80) & (xx >= 72) & (xx < 120)
     frames = []
     for t in range(n_frames):
         lab = base.copy()
+        lab[big] = 100
         if t >= split_at:
-            lab[(base == 2 * 8 + 3 + 1) & (xx % 24 >= 12)] = 100
+            lab[big & (xx >= 96)] = 101
         frames.append(lab.astype(np.uint16))
     return np.stack(frames)
 
@@ -149,7 +154,8 @@ def test_one_division_gives_no_lambda_and_a_warning(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["track", str(path), "-o", str(out), "--no-figures"]) == 0
     div = pd.read_csv(out / "divisions.csv")
-    assert len(div) == 1 and not div["mother_is_border"].iloc[0]
+    assert len(div) == 1 and not div["mother_is_border"].iloc[0] and div["confirmed"].iloc[0]
+    assert div["enlargement"].iloc[0] == pytest.approx(4.0)
     fit = json.loads((out / "sigma_fit.json").read_text())
     assert fit["success"] is False and fit["lambda"] is None and fit["lambda_se"] is None
     assert fit["n_divisions"] == 1
@@ -157,3 +163,21 @@ def test_one_division_gives_no_lambda_and_a_warning(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "lambda not estimated" in cap.out and "lambda =" not in cap.out
     assert "warning: lambda not estimated: too few divisions" in cap.err
+
+
+def test_res_track_holds_the_confirmed_divisions_only(tmp_path, capsys):
+    movie = _grid_movie()
+    movie[1:, 0:20, 12:24] = 200  # and the ordinary corner cell 1 cut in two: no mitosis
+    path = tmp_path / "two.tif"
+    io.write_labels(path, movie)
+    out = tmp_path / "out"
+    assert main(["track", str(path), "-o", str(out), "--no-figures"]) == 0
+    div = pd.read_csv(out / "divisions.csv")
+    assert {"confidence", "confirmed"} <= set(div.columns)
+    assert div["confidence"].between(0, 1).all()
+    confirmed = div[div["confirmed"]]
+    res = pd.read_csv(out / "res_track.txt", sep=" ", header=None, names=list("LBEP"))
+    children = res[res["P"] > 0]
+    assert sorted(children["P"].unique()) == sorted(confirmed["parent_track_id"])
+    assert len(div) == 2 and len(confirmed) == 1
+    assert len(children) == 2 * len(confirmed)

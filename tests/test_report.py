@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import html
 import json
 import os
 import re
@@ -44,12 +45,12 @@ def test_report_embeds_every_figure_and_needs_no_other_file(batch_with_figures):
     assert "proliferation" in text and "gibson" in text
     if pipeline.stage_available("track") is None:
         assert "Division rate sigma_n" in text
-        # this small movie has too few divisions for a fit: a warning stands instead of lambda
+        # this small movie has too few (confirmed) divisions for a fit: a warning instead
         fit = json.loads((out / "summary" / "sigma_fit.json").read_text())
         if fit["success"]:
             assert "lambda =" in text
         else:
-            assert "WARNING: lambda not estimated: too few divisions" in text
+            assert html.escape("WARNING: lambda not estimated: " + fit["message"]) in text
 
 
 def test_figures_are_byte_identical_with_two_workers(tmp_path, batch_with_figures):

@@ -250,7 +250,8 @@ def test_tracks_have_the_documented_columns(tracked):
 
 def test_lambda_recovered_from_a_tracked_synthetic_movie():
     m = synthetic.proliferating_timelapse((300, 360), n_frames=10, seed=3, render=False)
-    res = track(m.labels)
+    # synthetic cells divide without rounding up: confirm divisions by persistence
+    res = track(m.labels, division_evidence="persistence")
     fit = stats.fit_sigma(stats.sigma_table(res.tracks, res.divisions))
     assert fit["success"]
     assert abs(fit["lambda"] - m.law["lambda"]) <= 2 * fit["lambda_se"]

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from segtopo._evidence import division_evidence
+from segtopo.track.evidence import division_evidence
 from segtopo._validate import InputError
 
 

@@ -66,7 +66,7 @@ from segtopo._drift import estimate_drift
 from segtopo._package import forward_assignments
 from segtopo.topology import cell_table as cell_table
 from segtopo.topology import neighbor_pairs as neighbor_pairs
-from segtopo.track import divisions, folders, linking, result, t1, tracker
+from segtopo.track import divisions, evidence, folders, linking, result, t1, tracker
 from segtopo.track.folders import lineage_to_dir, track_labels_to_dir
 from segtopo.track.result import DIVISION_COLUMNS, T1_COLUMNS, TRACK_COLUMNS, TrackingResult
 from segtopo.track.result import PAIR_TRACK_COLUMNS as PAIR_TRACK_COLUMNS
@@ -90,6 +90,7 @@ forward_assignments(__name__, [
     result,
     linking,
     divisions,
+    evidence,
     t1,
     tracker,
     folders,

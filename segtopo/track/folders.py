@@ -73,7 +73,8 @@ def track_labels_to_dir(
     Notes
     -----
     Files written: ``maskTTT.tif`` (uint16 label images whose values are the CTC labels =
-    track ids), ``res_track.txt`` (CTC ``L B E P``), ``tracks.csv``, ``divisions.csv``,
+    track ids), ``res_track.txt`` (CTC ``L B E P``; the parent links of confirmed divisions
+    only), ``tracks.csv``, ``divisions.csv``,
     ``t1.csv``, ``sigma.csv``, ``sigma_fit.json`` (NaN written as null), ``a_n.csv``,
     ``drift.csv`` and, with ``figures``, ``sigma.png`` and ``a_n.png``.
     """
@@ -95,10 +96,24 @@ def track_labels_to_dir(
         wider = len(str(len(written) - 1))
         for t, p in enumerate(written):
             os.replace(p, outdir / f"mask{t:0{wider}d}.tif")
-    lineage.write_ctc_tracks(outdir / "res_track.txt", lineage.ctc_table(result.tracks))
+    lineage.write_ctc_tracks(outdir / "res_track.txt",
+                             lineage.ctc_table(confirmed_lineage(result.tracks, result.divisions)))
     _write_timelapse_tables(outdir, result, frame_interval=frame_interval, lookback=lookback,
                             classes=classes, figures=figures, parquet=parquet)
     return result
+
+
+def confirmed_lineage(tracks, divisions):
+    """``tracks`` with the parent links of unconfirmed divisions removed (for the CTC lineage).
+
+    The daughters of a division that is not ``confirmed`` become tracks without a parent;
+    ``tracks.csv`` keeps every link the tracker made, and ``divisions.csv`` says which count.
+    """
+    if "confirmed" not in divisions.columns or divisions["confirmed"].all():
+        return tracks
+    bad = divisions.loc[~divisions["confirmed"].astype(bool), ["daughter_a", "daughter_b"]]
+    cut = np.isin(tracks[C.TRACK_ID].to_numpy(), bad.to_numpy().ravel())
+    return tracks.assign(**{C.PARENT_TRACK_ID: np.where(cut, 0, tracks[C.PARENT_TRACK_ID])})
 
 
 def _write_timelapse_tables(outdir: Path, result: TrackingResult, *, frame_interval, lookback,

@@ -20,6 +20,7 @@ TRACK_COLUMNS = (
 DIVISION_COLUMNS = (
     C.FRAME, C.PARENT_TRACK_ID, "daughter_a", "daughter_b", "mother_n_neighbors",
     "mother_frame", C.Y, C.X, "mother_area", "mother_is_border", "coverage",
+    "enlargement", "merged_back", "confidence", "confirmed",
 )
 """Columns of the ``divisions`` table."""
 
@@ -46,7 +47,11 @@ class TrackingResult(NamedTuple):
         ``parent_track_id``, ``daughter_a`` < ``daughter_b`` (track ids),
         ``mother_n_neighbors`` (class in the last frame before the division),
         ``mother_frame``, ``y``, ``x`` (mother's centroid there), ``mother_area``,
-        ``mother_is_border``, ``coverage`` (fraction of the mother covered by the daughters).
+        ``mother_is_border``, ``coverage`` (fraction of the mother covered by the daughters),
+        and the evidence (:mod:`segtopo.track.evidence`): ``enlargement`` (the mother's
+        area before the division over the median interior cell), ``merged_back`` (the
+        daughters merge back within ``division_persistence`` frames), ``confidence`` (0..1)
+        and ``confirmed`` (the division counts in sigma_n and the CTC lineage).
     t1 : DataFrame
         One row per neighbour change between non-dividing tracked cells: ``frame`` (first
         frame of the new state), ``track_a`` < ``track_b``, ``kind`` (``"gained"`` or

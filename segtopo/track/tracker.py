@@ -21,6 +21,8 @@ from segtopo._drift import _compact_labels, _global_shift, _overlaps, _phase_map
 from segtopo._validate import InputError, check_labels, check_positive
 from segtopo.topology import cell_table, neighbor_pairs
 from segtopo.track.divisions import _find_divisions
+from segtopo.track.evidence import _check as _check_evidence
+from segtopo.track.evidence import EVIDENCE_COLUMNS, division_evidence
 from segtopo.track.linking import (
     _as_frames,
     _assign,
@@ -49,6 +51,9 @@ def track(
     min_daughter_fraction: float = 0.15,
     daughter_balance: float = 0.4,
     persistence: int = 2,
+    division_evidence: str = "mitotic",
+    division_persistence: int = 2,
+    min_enlargement: float = 2.5,
     pixel_size: float | None = None,
     on_frame: Callable[[int, np.ndarray], None] | None = None,
     frame_ids: str = "track",
@@ -89,6 +94,18 @@ def track(
         outside), the smaller must be at least this fraction of the larger (0 disables it).
     persistence : int
         Frames a neighbour change must persist to count as a T1 event (see :func:`find_t1`).
+    division_evidence : {"mitotic", "persistence"}
+        What confirms a division (``divisions`` columns ``confidence``, ``confirmed``; see
+        :mod:`segtopo.track.evidence`): an enlarged (rounded) mother whose daughters do not
+        merge back (the default), or daughters both seen for ``division_persistence``
+        frames without merging back, for movies whose cells do not round up (such as the
+        synthetic ones).
+    division_persistence : int
+        Frames from a division on (its first frame included) in which the daughters must
+        not merge back.
+    min_enlargement : float
+        Smallest area of a mitotic mother over the median interior cell (2.5, measured on
+        the embryo movie; mitotic cells there reach 2-6 x).
     pixel_size : float, optional
         Microns per pixel; adds the physical-unit columns of the cell tables.
     on_frame : callable, optional
@@ -126,6 +143,9 @@ def track(
         division_gain=division_gain, daughter_inside=daughter_inside,
         min_daughter_fraction=min_daughter_fraction, daughter_balance=daughter_balance,
         persistence=persistence)
+    evidence = {"evidence": division_evidence, "persistence": division_persistence,
+                "min_enlargement": min_enlargement}
+    _check_evidence(**evidence)
     frames = _as_frames(label_frames)
     tracker = _Tracker(drift=drift, gap_closing=gap_closing, pixel_size=pixel_size,
                        on_frame=on_frame, **options)
@@ -141,7 +161,7 @@ def track(
             "labels: only 1 frame; the time-lapse stages (tracking, divisions, sigma_n, T1) "
             "need >= 2 frames"
         )
-    return tracker.result()
+    return tracker.result(evidence)
 
 
 def _check_track_options(*, frame_ids, background, min_contact, min_iou, division_coverage,
@@ -365,16 +385,19 @@ class _Tracker:
         self.prev2.membrane = None
         self.shift_prev = shift
 
-    def result(self) -> TrackingResult:
-        """The tables of every frame, and the T1 transitions found from their pairs."""
+    def result(self, evidence: dict | None = None) -> TrackingResult:
+        """The tables of every frame, the T1 transitions found from their pairs, and the
+        evidence for each division (``evidence``: options of ``division_evidence``)."""
         tracks = pd.concat(self.rows_cells, ignore_index=True)
         tracks = tracks[[*TRACK_COLUMNS] + [c for c in tracks.columns if c not in TRACK_COLUMNS]]
-        divisions = pd.DataFrame(self.rows_div, columns=list(DIVISION_COLUMNS)).astype(
+        divisions = pd.DataFrame(self.rows_div, columns=[
+            c for c in DIVISION_COLUMNS if c not in EVIDENCE_COLUMNS]).astype(
             {C.FRAME: np.int64, C.PARENT_TRACK_ID: np.int64, "daughter_a": np.int64,
              "daughter_b": np.int64, "mother_n_neighbors": np.int64, "mother_frame": np.int64,
              C.Y: float, C.X: float, "mother_area": np.int64, "mother_is_border": bool,
              "coverage": float})
         pairs_t = pd.concat(self.rows_pairs, ignore_index=True)
+        divisions = division_evidence(tracks, divisions, pairs_t, **(evidence or {}))
         t1 = find_t1(tracks, pairs_t, persistence=self.persistence)
         drift_t = pd.DataFrame(self.rows_drift, columns=[C.FRAME, "dy", "dx", "links", "new",
                                                          "ended", "gaps_closed", "divisions"])

@@ -1,5 +1,8 @@
 """Evidence for divisions: is a split seen by the tracker a mitosis or segmentation flicker?
 
+Imports: the ground floor (``segtopo._columns``, ``segtopo._validate``); never
+``pipeline``, ``cli`` or ``report``.
+
 :func:`division_evidence` takes the tables of a tracked movie and adds, per division, what
 the movie shows of it:
 
@@ -41,7 +44,7 @@ EVIDENCE_KINDS = ("mitotic", "persistence")
 MERGE_BACK_SHARE = 0.75  # a lone daughter holding this share of both daughters' area
 
 
-def _check(persistence, min_enlargement, evidence):
+def _check(*, persistence, min_enlargement, evidence):
     if evidence not in EVIDENCE_KINDS:
         raise InputError(f"unknown division evidence {evidence!r}; valid values are: "
                          + ", ".join(repr(k) for k in EVIDENCE_KINDS))
@@ -85,7 +88,7 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
     DataFrame
         A copy of ``divisions`` with the four columns added.
     """
-    _check(persistence, min_enlargement, evidence)
+    _check(persistence=persistence, min_enlargement=min_enlargement, evidence=evidence)
     out = divisions.copy()
     if len(out) == 0:
         return out.assign(enlargement=pd.Series(dtype=float),
