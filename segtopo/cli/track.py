@@ -109,9 +109,12 @@ def _summary(args: argparse.Namespace, path: Path, res) -> int:
         fit = json.load(fh)
     lam = (f"lambda = {fit['lambda']:.3f} +- {fit['lambda_se']:.3f}" if fit["success"]
            else "lambda not estimated")
+    confirmed = (f" ({int(res.divisions['confirmed'].sum())} confirmed)"
+                 if "confirmed" in res.divisions.columns else "")
     print(
         f"{path}: {res.tracks['frame'].nunique()} frames, {n_tracks} tracks, "
-        f"{len(res.divisions)} divisions, {len(res.t1)} T1 edge changes; {lam}; "
+        f"{len(res.divisions)} divisions{confirmed}, "
+        f"{len(res.t1)} T1 edge changes; {lam}; "
         f"wrote {args.output}",
         file=sys.stdout,
     )

@@ -20,8 +20,9 @@ the movie shows of it:
 * ``confirmed``: the division counts (sigma_n, the CTC lineage): not merged back, and with
   ``evidence="mitotic"`` (the default) an enlarged mother (``enlargement >=
   min_enlargement``); with ``evidence="persistence"`` both daughters seen in the
-  ``persistence`` frames from the division on (as far as the movie goes) instead, for
-  movies whose cells do not round up (such as the synthetic ones).
+  ``persistence`` frames from the division on (as far as the movie goes; a daughter that
+  divides in turn or leaves the view at the image edge counts as seen) instead, for movies
+  whose cells do not round up (such as the synthetic ones).
 
 Near the end of the movie the check for merging back sees fewer frames; the sigma_n table
 leaves those frame intervals out for every cell (``stats.sigma_table``, ``censor``), so
@@ -113,6 +114,15 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
         enlargement = np.fmax(m1, m2) / med
     a0, b0 = np.nan_to_num(lookup(da, f)), np.nan_to_num(lookup(db, f))
     both0 = a0 + b0
+    # a daughter that divides in turn, or leaves the view (ends at the image edge), is not
+    # lost: it counts as seen after its last frame
+    ends = tracks.sort_values(C.FRAME, kind="stable").groupby(C.TRACK_ID).tail(1)
+    parents = set(tracks.loc[tracks[C.PARENT_TRACK_ID] > 0, C.PARENT_TRACK_ID].tolist()) \
+        if C.PARENT_TRACK_ID in tracks.columns else set()
+    gone_ok = ends[ends[C.IS_BORDER].astype(bool) | ends[C.TRACK_ID].isin(parents)]
+    gone_ok = gone_ok.set_index(C.TRACK_ID)[C.FRAME]
+    end_a = gone_ok.reindex(da).to_numpy(float)
+    end_b = gone_ok.reindex(db).to_numpy(float)
     merged = np.zeros(len(out), bool)
     seen = np.ones(len(out), np.int64)  # frames both daughters are seen, from f on
     counting = np.ones(len(out), bool)
@@ -120,7 +130,9 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
         a, b = np.nan_to_num(lookup(da, f + k)), np.nan_to_num(lookup(db, f + k))
         inside = f + k <= last
         merged |= inside & ((a > 0) != (b > 0)) & (np.maximum(a, b) >= MERGE_BACK_SHARE * both0)
-        counting &= inside & (a > 0) & (b > 0)
+        there_a = (a > 0) | (end_a < f + k)
+        there_b = (b > 0) | (end_b < f + k)
+        counting &= inside & there_a & there_b
         seen += counting
     window = np.minimum(int(persistence), last - f + 1)  # frames the movie has to show
     # the new junction: contact between the daughters at f and f + 1
