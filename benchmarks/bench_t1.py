@@ -90,10 +90,10 @@ def _to_truth(res, movie) -> pd.DataFrame:
     return lut
 
 
-def _match(ev: pd.DataFrame, ref: pd.DataFrame) -> np.ndarray:
-    """For each row of ev: is the same (pair, kind) in ref within one frame?"""
+def _match(ev: pd.DataFrame, ref: pd.DataFrame, tol: int = 1) -> np.ndarray:
+    """For each row of ev: is the same (pair, kind) in ref within ``tol`` frames?"""
     keys = set(zip(ref["frame"], ref["track_a"], ref["track_b"], ref["kind"], strict=True))
-    return np.array([any((f + d, a, b, k) in keys for d in (-1, 0, 1))
+    return np.array([any((f + d, a, b, k) in keys for d in range(-tol, tol + 1))
                      for f, a, b, k in zip(ev["frame"], ev["track_a"], ev["track_b"], ev["kind"],
                                            strict=True)], bool)
 
@@ -116,15 +116,18 @@ def main(seeds=range(6), persistences=(1, 2, 3, 4)):
                                    "kind": ev["kind"].to_numpy()}).dropna()
             mapped = mapped.astype({"track_a": np.int64, "track_b": np.int64})
             found = _match(resolvable, mapped)
+            found2 = _match(resolvable, mapped, tol=2)
             mapped = mapped[_long_edge(mapped, nb) & _interior(mapped, movie)]  # scored
             right = _match(mapped, movie.t1)
             rows.append({"seed": seed, "persistence": k, "events": len(mapped),
                          "right": int(right.sum()), "true_resolvable": len(resolvable),
-                         "found": int(found.sum())})
+                         "found": int(found.sum()), "found_within_2": int(found2.sum())})
     t = pd.DataFrame(rows)
-    g = t.groupby("persistence")[["events", "right", "true_resolvable", "found"]].sum()
+    g = t.groupby("persistence")[["events", "right", "true_resolvable", "found",
+                                  "found_within_2"]].sum()
     g["precision"] = g["right"] / g["events"]
     g["recall"] = g["found"] / g["true_resolvable"]
+    g["recall_within_2"] = g["found_within_2"] / g["true_resolvable"]
     print(g.round(3).to_string())
     print(f"({time.perf_counter() - t0:.0f} s)")
     out = Path(__file__).resolve().parent / "results" / "t1.csv"
