@@ -206,3 +206,28 @@ def test_pipeline_segments_a_time_lapse_as_one(tmp_path):
     assert not _same_cell(lab[2], up, nb)
     plain = list(segment_stack(images, cell_diameter=20, temporal=False))
     assert _same_cell(plain[2], up, nb)
+
+
+def _grid_with_a_missing_wall(shift=(0, 0)):
+    yy, xx = np.mgrid[0:150, 0:180]
+    yy, xx = yy - shift[0], xx - shift[1]
+    wall = ((yy % 30 < 2) | (xx % 30 < 2))
+    gap = (xx % 30 < 2) & (xx // 30 == 3) & (yy // 30 == 2)  # the wall between two cells
+    return (wall & ~gap).astype(np.uint8) * 200, gap
+
+
+def test_a_correction_of_one_frame_is_carried_to_the_next_frames():
+    frames, gaps = zip(*[_grid_with_a_missing_wall((2 * t, 3 * t)) for t in range(3)])
+    corr = np.zeros((3, 150, 180), np.uint8)
+    corr[0][gaps[0]] = 1  # paint the missing membrane in frame 0 only
+    carried = list(segment_stack(np.stack(frames), cell_diameter=30, correction=corr))
+    plain = list(segment_stack(np.stack(frames), cell_diameter=30, correction=corr,
+                               carry_correction=False))
+    for t in range(3):
+        y, x = np.argwhere(gaps[t])[len(np.argwhere(gaps[t])) // 2]
+        left, right = carried[t][y, x - 6], carried[t][y, x + 6]
+        assert left != right and left > 0 and right > 0, t
+        if t:  # without carrying, frames 1 and 2 keep the two cells merged
+            assert plain[t][y, x - 6] == plain[t][y, x + 6]
+    with pytest.raises(InputError, match="carry_correction must be True or False"):
+        next(segment_stack(np.stack(frames), carry_correction="yes"))

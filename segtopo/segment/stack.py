@@ -14,10 +14,29 @@ import numpy as np
 
 from segtopo._validate import InputError
 from segtopo.segment.frame import _segment_defaults, _segment_image
-from segtopo.segment.mitosis import _MitosisTracker
+from segtopo.segment.mitosis import _MitosisTracker, _shift_labels
 
 
-def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Iterator[np.ndarray]:
+def _frame_shift(a: np.ndarray, b: np.ndarray) -> tuple[int, int]:
+    """Whole-pixel shift (dy, dx) taking the content of raw frame ``a`` onto ``b``.
+
+    Phase correlation of the two images (``cv2.phaseCorrelate``, Hanning window), each
+    scaled to zero mean and unit variance.
+    """
+    import cv2
+
+    def norm(x):
+        x = np.asarray(x, np.float32)
+        sd = float(x.std())
+        return (x - float(x.mean())) / (sd if sd > 0 else 1.0)
+
+    window = cv2.createHanningWindow((a.shape[1], a.shape[0]), cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(norm(a), norm(b), window)
+    return int(round(dy)), int(round(dx))
+
+
+def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: bool = True,
+                  **kwargs) -> Iterator[np.ndarray]:
     """Segment a stack frame by frame, streaming (two frames of labels in memory at most).
 
     Parameters
@@ -29,6 +48,12 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
         Treat the frames as a time-lapse and recover daughters of dividing cells that the
         single-frame segmentation merged with a neighbour (see *Mitotic daughters* below).
         False segments every frame on its own, exactly as :func:`segment`.
+    carry_correction : bool
+        With one correction mask per frame: a frame whose mask is empty (all 0) takes the
+        marks of the last frame that had some, moved by the drift of the tissue between
+        the frames (phase correlation of the raw frames), so a cell fixed in frame k need
+        not be fixed again in frame k+1. The carried marks hold until a frame has marks of
+        its own; marks moved out of the image are dropped.
     **kwargs
         Options of :func:`segment`. ``correction``, ``seeds`` and ``mask`` may be
         one 2D array (used for every frame) or an iterable/stack giving one per
@@ -90,6 +115,8 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
     """
     if not isinstance(temporal, bool | np.bool_):
         raise InputError(f"temporal must be True or False, got {temporal!r}")
+    if not isinstance(carry_correction, bool | np.bool_):
+        raise InputError(f"carry_correction must be True or False, got {carry_correction!r}")
     per_frame = {}
     for key in ("correction", "seeds", "mask"):
         val = kwargs.get(key)
@@ -102,6 +129,7 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
         if key not in options:
             raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")
     mitosis = _MitosisTracker() if temporal else None
+    carried, shift, prev_frame = None, (0, 0), None  # marks carried forward, their offset
     for i, frame in enumerate(frames):
         extra = {}
         for key, it in per_frame.items():
@@ -118,11 +146,20 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
                 f"frame {i} has shape {frame.shape}; segment_stack needs 2D (Y, X) frames "
                 "(project Z-stacks first, e.g. segtopo.io.iter_frames)"
             )
+        own = extra.get("correction")
+        fixed = extra.get("seeds") is not None or kwargs.get("seeds") is not None or (
+            own is not None and np.any(own)) or (
+            kwargs.get("correction") is not None and np.any(kwargs["correction"]))
+        if carry_correction and "correction" in per_frame:
+            if np.any(own):
+                carried, shift = np.asarray(own), (0, 0)
+            elif carried is not None and carried.shape == frame.shape:
+                dy, dx = _frame_shift(prev_frame, frame)
+                shift = (shift[0] + dy, shift[1] + dx)
+                extra["correction"] = _shift_labels(carried, *shift)
+            prev_frame = frame
         user = {**kwargs, **extra}
         lab, ridge = _segment_image(frame, **{**options, **user})
         if mitosis is not None:
-            fixed = user.get("seeds") is not None or (
-                user.get("correction") is not None and np.any(user["correction"])
-            )
             lab = mitosis.step(lab, ridge, split=not fixed)
         yield lab
