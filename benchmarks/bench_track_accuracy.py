@@ -1,6 +1,10 @@
 """Tracking accuracy on synthetic time-lapses, scored with py-ctcmetrics (CTC TRA, DET, BC(1)).
 
-Run: python benchmarks/bench_track_accuracy.py [n_seeds]  (default 6, about 6 minutes)
+Run: python benchmarks/bench_track_accuracy.py [n_seeds] [--flicker]  (default 6, about 6 minutes)
+
+``--flicker`` renders the movies with junction flicker as real junctions show it: each
+junction's brightness drawn per frame in [0.4, 1], and 6 % of the junctions faded to a tenth
+for the frame (``proliferating_timelapse(junction_gain=(0.4, 1), junction_fade=0.06)``).
 
 Each seed: ``synthetic.proliferating_timelapse((300, 360), n_frames=10, sigma_A=0.002,
 sigma_lambda=0.5)`` (about 100 divisions), tracked (1) from its ground-truth labels and (2)
@@ -38,11 +42,12 @@ def score(frames_iter, gt_dir, work):
             lineage.evaluate_ctc(work / "confirmed", gt_dir))
 
 
-def main(n_seeds=6):
+def main(n_seeds=6, flicker=False):
+    extra = {"junction_gain": (0.4, 1.0), "junction_fade": 0.06} if flicker else {}
     rows = []
     for seed in range(n_seeds):
         m = synthetic.proliferating_timelapse((300, 360), n_frames=10, seed=seed,
-                                              sigma_A=0.002, sigma_lambda=0.5)
+                                              sigma_A=0.002, sigma_lambda=0.5, **extra)
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
             lineage.write_ctc(tmp / "gt", list(m.track_id_frames()), m.tracks, ground_truth=True)
@@ -62,10 +67,12 @@ def main(n_seeds=6):
         print(f"{name:25s}: TRA {g['TRA'].mean():.4f}  DET {g['DET'].mean():.4f}  divisions "
               f"tp {tp} fp {fp} fn {fn}  precision {tp / max(tp + fp, 1):.3f}  recall "
               f"{tp / max(tp + fn, 1):.3f}  F1 {f1:.3f}")
-    out = Path(__file__).resolve().parent / "results" / "track_accuracy.csv"
+    name = "track_accuracy_flicker.csv" if flicker else "track_accuracy.csv"
+    out = Path(__file__).resolve().parent / "results" / name
     write_csv(out, table)
     print(f"wrote {out}")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 6)
+    args = [a for a in sys.argv[1:] if a != "--flicker"]
+    main(int(args[0]) if args else 6, flicker="--flicker" in sys.argv)

@@ -492,3 +492,24 @@ def test_track_id_frames_carry_the_track_ids_of_each_frame():
         assert set(np.unique(ids[ids > 0]).tolist()) == set(want["track_id"].tolist())
         one = want.iloc[0]
         assert np.all(ids[m.labels[t] == one["label"]] == one["track_id"])
+
+
+def test_junction_flicker_dims_junctions_one_by_one():
+    from segtopo.synthetic import render_membrane, voronoi_tissue
+
+    lab = voronoi_tissue((120, 150), cell_diameter=20, seed=0).labels
+    plain = render_membrane(lab, seed=3, noise=0)
+    # gain 1 everywhere is no flicker at all: the same bytes
+    assert np.array_equal(render_membrane(lab, seed=3, noise=0, junction_gain=(1, 1)), plain)
+    faded = render_membrane(lab, seed=3, noise=0, junction_fade=1.0, fade_to=0.1)
+    mem = lab == 0
+    off = 100.0  # the camera offset of uint16
+    ratio = (faded[mem].astype(float) - off).mean() / (plain[mem].astype(float) - off).mean()
+    assert 0.3 < ratio < 0.7  # membrane down to a tenth, cytoplasm unchanged
+    a = render_membrane(lab, seed=3, noise=0, junction_gain=(0.4, 1.0))
+    b = render_membrane(lab, seed=4, noise=0, junction_gain=(0.4, 1.0))
+    assert not np.array_equal(a[mem], b[mem])  # each frame (seed) its own brightness
+    with pytest.raises(InputError, match="junction_gain"):
+        render_membrane(lab, junction_gain=(1.0, 0.5))
+    with pytest.raises(InputError, match="junction_fade"):
+        render_membrane(lab, junction_fade=2)

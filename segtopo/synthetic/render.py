@@ -29,6 +29,28 @@ def _smooth_field(rng, shape, scale):
     return f / sd if sd > 0 else f
 
 
+def _junction_gains(labels, mem, seed, gain, fade, fade_to) -> np.ndarray:
+    """Per-pixel brightness factor of the membrane: one random factor per junction.
+
+    A membrane pixel belongs to the junction of the lowest and highest cell label in its
+    3 x 3 neighbourhood. The factors come from their own generator (derived from
+    ``seed``), so the rest of the image is the one rendered without flicker.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    lab = labels.astype(np.int64)
+    top = int(lab.max(initial=0)) + 1
+    hi = ndi.maximum_filter(lab, size=3)
+    lo = ndi.minimum_filter(np.where(lab > 0, lab, top), size=3)
+    pair = mem & (lo < top) & (lo < hi)
+    keys, inv = np.unique(lo[pair] * top + hi[pair], return_inverse=True)
+    g = rng.uniform(*gain, keys.size) if gain is not None else np.ones(keys.size)
+    if fade > 0:
+        g[rng.random(keys.size) < fade] = fade_to
+    out = np.ones(labels.shape)
+    out[pair] = g[inv]
+    return out
+
+
 def _default_gain(dtype):
     """(counts of the membrane at full illumination above the offset, offset) for a dtype."""
     if np.issubdtype(dtype, np.integer):
@@ -50,6 +72,9 @@ def render_membrane(
     read_noise: float = 2.0,
     seed: int | None = 0,
     dtype=np.uint16,
+    junction_gain: tuple[float, float] | None = None,
+    junction_fade: float = 0.0,
+    fade_to: float = 0.1,
 ) -> np.ndarray:
     """Render a label image as a noisy fluorescence image of a membrane marker.
 
@@ -87,6 +112,15 @@ def render_membrane(
         brightness along the membrane (>= 0).
     read_noise : float
         Camera read noise in photons rms (>= 0).
+    junction_gain : (float, float), optional
+        Junction flicker: each junction (the membrane between one pair of cells) gets its
+        own brightness factor, uniform in this range (e.g. ``(0.4, 1.0)``), drawn anew at
+        every call, so each frame of a movie differs, as real junctions do.
+    junction_fade : float
+        Fraction of the junctions that fade to ``fade_to`` x their brightness in this
+        image (e.g. 0.06: a junction lost for a frame), in [0, 1].
+    fade_to : float
+        Brightness factor of a faded junction, in [0, 1].
     seed : int or None
         Seed of ``numpy.random.default_rng``.
     dtype : numpy dtype
@@ -123,6 +157,17 @@ def render_membrane(
         membrane_variation, name="membrane_variation", allow_zero=True
     )
     read_noise = check_positive(read_noise, name="read_noise", allow_zero=True)
+    if junction_gain is not None:
+        try:
+            g_lo, g_hi = (float(v) for v in junction_gain)
+        except (TypeError, ValueError):
+            raise InputError(f"junction_gain must be a pair (low, high), got "
+                             f"{junction_gain!r}") from None
+        if not 0 <= g_lo <= g_hi:
+            raise InputError(f"junction_gain must satisfy 0 <= low <= high, got {junction_gain!r}")
+    for name, v in (("junction_fade", junction_fade), ("fade_to", fade_to)):
+        if not 0 <= float(v) <= 1:
+            raise InputError(f"{name} must be in [0, 1], got {v!r}")
     try:
         dtype = np.dtype(dtype)
     except TypeError:
@@ -145,12 +190,22 @@ def render_membrane(
     levels[0] = background
     truth = levels[labels]
     signal = mem * texture
+    flicker = None
+    if junction_gain is not None or junction_fade > 0:
+        flicker = signal * _junction_gains(labels, mem, seed, junction_gain, junction_fade,
+                                           fade_to)
     if blur_sigma > 0:
         truth = ndi.gaussian_filter(truth, blur_sigma, mode="nearest")
         signal = ndi.gaussian_filter(signal, blur_sigma, mode="nearest")
-    if mem.any():  # contrast 1 on the median membrane pixel after the blur
+        if flicker is not None:
+            flicker = ndi.gaussian_filter(flicker, blur_sigma, mode="nearest")
+    if mem.any():  # contrast 1 on the median membrane pixel after the blur (no flicker)
         peak = np.median(signal[mem])
         signal = signal / peak if peak > 0 else signal
+        if flicker is not None:
+            flicker = flicker / peak if peak > 0 else flicker
+    if flicker is not None:
+        signal = flicker
     truth = truth + signal
 
     # uneven illumination: tilted plane + vignetting, rescaled to [1 - illumination, 1]

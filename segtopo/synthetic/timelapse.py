@@ -45,6 +45,8 @@ def proliferating_timelapse(
     noise: float = DEFAULT_NOISE,
     seed: int | None = 0,
     edge_epsilon: float = 0.01,
+    junction_gain: tuple[float, float] | None = None,
+    junction_fade: float = 0.0,
 ) -> SyntheticTimelapse:
     """Return a proliferating Voronoi tissue drifting under the field of view.
 
@@ -91,6 +93,10 @@ def proliferating_timelapse(
         Seed of ``numpy.random.default_rng``.
     edge_epsilon : float
         Voronoi edges shorter than this (px) are not counted.
+    junction_gain, junction_fade : optional
+        Junction flicker of the rendered frames, passed to :func:`render_membrane`: every
+        junction's brightness drawn anew per frame in ``junction_gain`` (e.g. (0.4, 1.0)),
+        and a fraction ``junction_fade`` of them (e.g. 0.06) faded to a tenth for the frame.
 
     Returns
     -------
@@ -147,7 +153,8 @@ def proliferating_timelapse(
     if render:
         seeds = rng_render.integers(0, 2**31, n_frames)
         images = np.stack(
-            [render_membrane(lab, noise=noise, seed=int(sd))
+            [render_membrane(lab, noise=noise, seed=int(sd), junction_gain=junction_gain,
+                             junction_fade=junction_fade)
              for lab, sd in zip(frames_labels, seeds, strict=True)]
         )
     law = {
@@ -157,7 +164,7 @@ def proliferating_timelapse(
         "mother (whole tissue) in the frame before the division",
         "cell_diameter": d, "drift": drift.tolist(), "motility": motility, "relax": relax,
         "grow": bool(grow), "noise": noise, "seed": seed, "n_frames": n_frames,
-        "shape": list(shape),
+        "shape": list(shape), "junction_gain": junction_gain, "junction_fade": junction_fade,
     }
     return SyntheticTimelapse(
         np.stack(frames_labels), images, tracks, divisions, t1, neighbors, law
