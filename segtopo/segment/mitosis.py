@@ -67,12 +67,16 @@ class _MitosisTracker:
         self.prev_median = np.inf
         self.grew = np.zeros(0, np.int64)  # labels of the previous frame
         self.mitotic = np.zeros(0, np.int64)  # labels of the previous frame
+        self.shift = None  # drift since the previous frame, when the caller knows it
 
-    def step(self, lab: np.ndarray, ridge, *, split: bool) -> np.ndarray:
+    def step(self, lab: np.ndarray, ridge, *, split: bool, shift=None) -> np.ndarray:
         """Labels of the next frame, after the split (when ``split``); updates the state.
 
-        ``ridge`` is the frame's ``(ridge map, core radius, lines)`` from its segmentation.
+        ``ridge`` is the frame's ``(ridge map, core radius, lines)`` from its segmentation;
+        ``shift`` the drift (dy, dx) of the tissue since the previous frame, when known
+        (else it is estimated from the two label images).
         """
+        self.shift = shift
         prev = self.prev if self.prev is not None and self.prev.shape == lab.shape else None
         sp = None
         divided = np.zeros(0, np.int64)
@@ -108,7 +112,7 @@ class _MitosisTracker:
         """The previous labels moved by the drift of the tissue onto ``lab``."""
         from segtopo._drift import estimate_drift  # drift of the tissue between frames
 
-        dy, dx = estimate_drift(self.prev, lab)
+        dy, dx = self.shift if self.shift is not None else estimate_drift(self.prev, lab)
         return _shift_labels(self.prev, int(round(dy)), int(round(dx)))
 
     def _split(self, lab, sp, ridge, split):

@@ -72,6 +72,9 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
 
     Notes
     -----
+    The drift of the tissue between frames (for the mitosis step and carried corrections)
+    is measured once per frame by phase correlation of the raw frames.
+
     *Mitotic daughters* (``temporal=True``). A cell about to divide rounds up: in a
     projection of the apical junctions its outline becomes large and round. When it
     splits, the membrane between a daughter and a neighbour can be too faint to see for a
@@ -150,16 +153,19 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
         fixed = extra.get("seeds") is not None or kwargs.get("seeds") is not None or (
             own is not None and np.any(own)) or (
             kwargs.get("correction") is not None and np.any(kwargs["correction"]))
+        step = None  # drift of the tissue since the previous frame (raw frames)
+        if prev_frame is not None and prev_frame.shape == frame.shape and (
+                mitosis is not None or carried is not None):
+            step = _frame_shift(prev_frame, frame)
         if carry_correction and "correction" in per_frame:
             if np.any(own):
                 carried, shift = np.asarray(own), (0, 0)
-            elif carried is not None and carried.shape == frame.shape:
-                dy, dx = _frame_shift(prev_frame, frame)
-                shift = (shift[0] + dy, shift[1] + dx)
+            elif carried is not None and step is not None:
+                shift = (shift[0] + step[0], shift[1] + step[1])
                 extra["correction"] = _shift_labels(carried, *shift)
-            prev_frame = frame
+        prev_frame = frame
         user = {**kwargs, **extra}
         lab, ridge = _segment_image(frame, **{**options, **user})
         if mitosis is not None:
-            lab = mitosis.step(lab, ridge, split=not fixed)
+            lab = mitosis.step(lab, ridge, split=not fixed, shift=step)
         yield lab
