@@ -164,8 +164,11 @@ def proliferating_timelapse(
         "mother (whole tissue) in the frame before the division",
         "cell_diameter": d, "drift": drift.tolist(), "motility": motility, "relax": relax,
         "grow": bool(grow), "noise": noise, "seed": seed, "n_frames": n_frames,
-        "shape": list(shape), "junction_gain": junction_gain, "junction_fade": junction_fade,
+        "shape": list(shape),
     }
+    if junction_gain is not None or junction_fade:
+        law.update(junction_gain=list(junction_gain) if junction_gain is not None else None,
+                   junction_fade=junction_fade)
     return SyntheticTimelapse(
         np.stack(frames_labels), images, tracks, divisions, t1, neighbors, law
     )
