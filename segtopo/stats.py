@@ -34,6 +34,8 @@ __all__ = [
     "aboav_weaire",
     "sigma_table",
     "fit_sigma",
+    "MIN_DIVISIONS",
+    "MIN_DIVISION_CLASSES",
     "a_n_table",
 ]
 
@@ -314,11 +316,15 @@ def aboav_weaire(cells: pd.DataFrame, pairs: pd.DataFrame) -> tuple[pd.DataFrame
 # --------------------------------------------------------------------------- time-lapse
 
 
-def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int):
+def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int, *, unconfirmed=(),
+                           censor: int = 0):
     """Per cell-frame: class (``lookback`` frames back), border flag, and fate at t+1.
 
     Returns the cell-frames whose fate at t+1 is observed: the same track continues at t+1
     (``divides`` False) or the track ends at t and its daughters start at t+1 (True).
+    Mothers (track ids) in ``unconfirmed`` have no observed fate at their last frame; the
+    cell-frames of the last ``censor`` frame intervals (t + 1 > last frame - censor) are
+    left out for every cell.
     """
     _require(tracks, [C.FRAME, C.TRACK_ID, C.PARENT_TRACK_ID, C.N_NEIGHBORS, C.IS_BORDER],
              name="tracks")
@@ -360,6 +366,10 @@ def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int):
     divides_tracks = set(mother_end.index[(div_after.to_numpy() == mother_end.to_numpy() + 1)])
     divides = last & np.isin(tid, list(divides_tracks))
     observed = (same_next | divides) & ok
+    if len(unconfirmed):
+        observed &= ~(divides & np.isin(tid, np.asarray(list(unconfirmed), np.int64)))
+    if censor and frame.size:
+        observed &= frame + 1 <= frame.max() - int(censor)
     return pd.DataFrame(
         {C.FRAME: frame, C.TRACK_ID: tid, C.N_NEIGHBORS: n_cls, C.IS_BORDER: border,
          "divides": divides, "continues": same_next}
@@ -375,6 +385,7 @@ def sigma_table(
     frame_interval: float | None = None,
     interior_only: bool = True,
     confidence: float = 0.95,
+    censor: int | None = None,
 ) -> pd.DataFrame:
     """sigma_n: the fraction of n-sided cells that divide, per frame interval.
 
@@ -392,8 +403,16 @@ def sigma_table(
         parent; daughters carry new track ids, the Cell Tracking Challenge convention),
         ``n_neighbors``, ``is_border``.
     divisions : DataFrame, optional
-        Not needed (divisions are read from the parent links); when given, its number of
-        rows is checked against the parent links.
+        Divisions are read from the parent links. When the divisions table has a
+        ``confirmed`` column (``segtopo.track``), only confirmed divisions count: the mother
+        of an unconfirmed one (segmentation flicker, or no mitotic evidence) has no observed
+        fate in its last frame and is no trial.
+    censor : int, optional
+        Frame intervals at the end of the movie left out for every cell: a division there
+        cannot yet be checked against merging back, so neither it nor the cells that did
+        not divide count, and the rate is not biased. Default: 1 when ``divisions`` has a
+        ``confirmed`` column (the default check of ``segtopo.track`` looks 2 frames from
+        the division on), else 0.
     classes : (int, int), optional
         Rows to report; by default 4..9 widened to every class observed.
     lookback : int
@@ -411,7 +430,17 @@ def sigma_table(
         Columns ``n_neighbors``, ``cells`` (trials), ``divisions``, ``fraction``
         (divisions / cells), ``ci_low``, ``ci_high`` (and the per-hour rates).
     """
-    cf = _cell_frames_with_fate(tracks, lookback)
+    unconfirmed = ()
+    has_confirmed = divisions is not None and "confirmed" in divisions.columns
+    if has_confirmed:
+        flag = divisions["confirmed"].astype(str).str.lower().isin(["true", "1"])
+        unconfirmed = divisions.loc[~flag, C.PARENT_TRACK_ID].to_numpy(np.int64)
+    if censor is None:
+        censor = 1 if has_confirmed else 0
+    if isinstance(censor, bool) or int(censor) != censor or censor < 0:
+        raise InputError(f"censor must be a whole number of frame intervals >= 0, got "
+                         f"{censor!r}")
+    cf = _cell_frames_with_fate(tracks, lookback, unconfirmed=unconfirmed, censor=int(censor))
     if interior_only:
         cf = cf[~cf[C.IS_BORDER]]
     cf = cf[cf[C.N_NEIGHBORS] >= 0]
@@ -443,7 +472,16 @@ def sigma_table(
     return out
 
 
-def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
+MIN_DIVISIONS = 15
+"""Fewest divisions :func:`fit_sigma` fits lambda from (see its ``min_divisions``)."""
+
+MIN_DIVISION_CLASSES = 3
+"""Fewest polygon classes with a division :func:`fit_sigma` fits lambda from."""
+
+
+def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
+              min_divisions: int = MIN_DIVISIONS,
+              min_classes: int = MIN_DIVISION_CLASSES) -> dict:
     """Fit sigma_n = A exp(lambda n) to division counts by maximum likelihood.
 
     The model is Poisson with a log link: divisions_n ~ Poisson(cells_n A exp(lambda n)),
@@ -451,12 +489,27 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
     for any counts. ``A`` has a closed form given ``lambda``; ``lambda`` is the root of the
     profile score, found by a bracketed solver.
 
+    The fit refuses too few data: it needs ``min_divisions`` divisions spread over at least
+    ``min_classes`` polygon classes. The defaults (15 in 3) were chosen by measurement
+    (``benchmarks/bench_sigma_coverage.py --few``: the divisions of synthetic movies with
+    a known law, lambda = 0.4, thinned at random). The 2-SE interval keeps its coverage
+    even for a few divisions, but the estimate is then uninformative: with 15-20 divisions
+    in >= 3 classes the median error of lambda is 0.15 and nine fits in ten are within
+    0.40; with 10-14 it is 0.20 (0.48), with 4-8 0.32 (0.70), and with divisions in one or
+    two classes the 2-SE coverage drops to 0.93 at 4-8 divisions. Below the minimum the
+    result has ``success`` False, NaN numbers and a message saying why.
+
     Parameters
     ----------
     sigma : DataFrame
         From :func:`sigma_table`: ``n_neighbors``, ``cells``, ``divisions``.
     confidence : float
         Level of the intervals.
+    min_divisions : int
+        Fewest divisions to fit from.
+    min_classes : int
+        Fewest polygon classes that must hold a division (at least 2: one class has no
+        slope).
 
     Returns
     -------
@@ -465,15 +518,31 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
         ``lambda_ci_high`` (profile likelihood), ``A``, ``log_A_se``, ``n_cells``,
         ``n_divisions``, ``classes_used``, ``deviance``, ``dof``, ``p_value`` (goodness of
         fit, chi-square on the deviance), ``success`` and ``message``. Where lambda cannot
-        be estimated (fewer than two classes with cells, no divisions, or divisions only in
-        the extreme class) the numbers are NaN and ``success`` is False, with the reason.
+        be estimated (fewer than two classes with cells, too few divisions or too few
+        classes with divisions, or divisions only in the extreme class) the numbers are NaN
+        and ``success`` is False, with the reason.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> one = pd.DataFrame({"n_neighbors": [5, 6, 7], "cells": [300, 500, 200],
+    ...                     "divisions": [0, 1, 0]})
+    >>> fit = fit_sigma(one)
+    >>> fit["success"], fit["lambda"]
+    (False, nan)
+    >>> print(fit["message"])
+    too few divisions to fit lambda: 1 division in 1 polygon class; the fit needs >= 15 divisions in >= 3 classes (min_divisions, min_classes)
     """
     _require(sigma, [C.N_NEIGHBORS, C.CELLS, C.DIVISIONS], name="sigma table")
+    for name, v, least in (("min_divisions", min_divisions, 1), ("min_classes", min_classes, 2)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+            raise InputError(f"{name} must be a whole number >= {least}, got {v!r}")
     t = sigma[sigma[C.CELLS] > 0]
     n = t[C.N_NEIGHBORS].to_numpy(float)
     c = t[C.CELLS].to_numpy(float)
     d = t[C.DIVISIONS].to_numpy(float)
-    base = {"n_cells": int(c.sum()), "n_divisions": int(d.sum()), "classes_used": len(t)}
+    base = {"n_cells": int(c.sum()), "n_divisions": int(d.sum()), "classes_used": len(t),
+            "classes_with_divisions": int((d > 0).sum())}
     nan = {"lambda": np.nan, "lambda_se": np.nan, "lambda_ci_low": np.nan,
            "lambda_ci_high": np.nan, "A": np.nan, "log_A_se": np.nan, "deviance": np.nan,
            "dof": max(len(t) - 2, 0), "p_value": np.nan}
@@ -483,6 +552,13 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95) -> dict:
     if d.sum() == 0:
         return {**nan, **base, "success": False,
                 "message": "no divisions observed: lambda cannot be estimated"}
+    n_div, n_cls = int(d.sum()), int((d > 0).sum())
+    if n_div < min_divisions or n_cls < min_classes:
+        return {**nan, **base, "success": False,
+                "message": f"too few divisions to fit lambda: {n_div} division"
+                           f"{'s' if n_div != 1 else ''} in {n_cls} polygon class"
+                           f"{'es' if n_cls != 1 else ''}; the fit needs >= {min_divisions} "
+                           f"divisions in >= {min_classes} classes (min_divisions, min_classes)"}
     n0 = np.sum(c * n) / c.sum()  # centre n for numerical conditioning
     x = n - n0
 
