@@ -39,7 +39,7 @@ def test_an_enlarged_mother_whose_daughters_stay_apart_is_confirmed():
 
 def test_an_ordinary_cell_split_in_two_is_not_a_mitosis():
     tracks, divisions = _movie(420)
-    d = division_evidence(tracks, divisions)
+    d = division_evidence(tracks, divisions, evidence="mitotic")
     assert not d["confirmed"].iloc[0] and d["enlargement"].iloc[0] < 1.1
     # without the mitotic requirement (cells that do not round up) it counts
     assert division_evidence(tracks, divisions, evidence="persistence")["confirmed"].iloc[0]
@@ -59,6 +59,21 @@ def test_a_division_into_the_last_frame_is_judged_on_what_the_movie_shows():
     d = division_evidence(tracks, divisions)
     assert d["confirmed"].iloc[0]
     assert division_evidence(tracks, divisions, evidence="persistence")["confirmed"].iloc[0]
+
+
+def test_auto_evidence_asks_for_rounding_only_in_movies_that_show_it():
+    # one enlarged mother: the movie shows rounding, so the ordinary split does not count
+    tracks, divisions = _movie(1200)
+    small_t, small_d = _movie(420)
+    split = small_t[small_t["track_id"] <= 3].assign(track_id=lambda t: t["track_id"] + 100)
+    both_t = pd.concat([tracks, split], ignore_index=True)  # mother 101 -> 102 + 103
+    both_d = pd.concat([divisions, small_d + [0, 100, 100, 100]], ignore_index=True)
+    d = division_evidence(both_t, both_d)
+    assert d.attrs["evidence"] == "mitotic"
+    assert d["confirmed"].tolist() == [True, False]
+    # no cell of the movie rounds up: daughters that persist are what confirms
+    d = division_evidence(*_movie(420))
+    assert d.attrs["evidence"] == "persistence" and d["confirmed"].iloc[0]
 
 
 def test_no_divisions_gives_the_columns():

@@ -22,7 +22,10 @@ the movie shows of it:
   min_enlargement``); with ``evidence="persistence"`` both daughters seen in the
   ``persistence`` frames from the division on (as far as the movie goes; a daughter that
   divides in turn or leaves the view at the image edge counts as seen) instead, for movies
-  whose cells do not round up (such as the synthetic ones).
+  whose cells do not round up (such as the synthetic ones). With ``evidence="auto"`` (the
+  default) the movie decides: mitotic evidence when at least one interior mother of the
+  movie is enlarged (the images show rounding), persistence when none is (a movie whose
+  cells never round up would otherwise confirm no division at all).
 
 Near the end of the movie the check for merging back sees fewer frames; the sigma_n table
 leaves those frame intervals out for every cell (``stats.sigma_table``, ``censor``), so
@@ -40,7 +43,7 @@ from segtopo._validate import InputError
 EVIDENCE_COLUMNS = ("enlargement", "merged_back", "confidence", "confirmed")
 """Columns :func:`division_evidence` adds to the divisions table."""
 
-EVIDENCE_KINDS = ("mitotic", "persistence")
+EVIDENCE_KINDS = ("auto", "mitotic", "persistence")
 
 MERGE_BACK_SHARE = 0.75  # a lone daughter holding this share of both daughters' area
 
@@ -60,7 +63,7 @@ def _check(*, persistence, min_enlargement, evidence):
 
 def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
                       pairs: pd.DataFrame | None = None, *, persistence: int = 2,
-                      min_enlargement: float = 2.5, evidence: str = "mitotic",
+                      min_enlargement: float = 2.5, evidence: str = "auto",
                       n_frames: int | None = None) -> pd.DataFrame:
     """Return ``divisions`` with ``enlargement``, ``merged_back``, ``confidence``, ``confirmed``.
 
@@ -79,8 +82,10 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
         must not merge back (and, with ``evidence="persistence"``, must both be seen).
     min_enlargement : float
         Smallest mother area, over the median interior cell, of a mitotic mother.
-    evidence : {"mitotic", "persistence"}
-        What confirms a division besides not merging back (see the module docstring).
+    evidence : {"auto", "mitotic", "persistence"}
+        What confirms a division besides not merging back (see the module docstring);
+        ``"auto"``: ``"mitotic"`` when some interior mother is enlarged, else
+        ``"persistence"``. The kind used is in ``result.attrs["evidence"]``.
     n_frames : int, optional
         Frames in the movie (default: the last frame of ``tracks`` + 1).
 
@@ -154,9 +159,23 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
     s_keep = np.where(merged, 0.0, seen / np.maximum(window, 1))
     confidence = (2 * s_enl + 2 * np.clip(s_keep, 0, 1) + junction) / 5
     confidence = np.where(merged, 0.5 * confidence, confidence)  # merging back speaks loudest
+    enlarged = np.nan_to_num(enlargement) >= min_enlargement
+    if evidence == "auto":
+        interior = ~_mother_is_border(tracks, mother, f - 1)
+        evidence = "mitotic" if (enlarged & interior).any() else "persistence"
     if evidence == "mitotic":
-        confirmed = ~merged & (np.nan_to_num(enlargement) >= min_enlargement)
+        confirmed = ~merged & enlarged
     else:
         confirmed = ~merged & (seen >= window)
-    return out.assign(enlargement=enlargement, merged_back=merged,
-                      confidence=np.round(confidence, 4), confirmed=confirmed)
+    out = out.assign(enlargement=enlargement, merged_back=merged,
+                     confidence=np.round(confidence, 4), confirmed=confirmed)
+    out.attrs["evidence"] = evidence
+    return out
+
+
+def _mother_is_border(tracks: pd.DataFrame, mother: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Whether each mother touches the image border in ``frame`` (unknown counts as border)."""
+    flag = tracks.set_index([C.TRACK_ID, C.FRAME])[C.IS_BORDER]
+    flag = flag[~flag.index.duplicated()].astype(float)
+    idx = pd.MultiIndex.from_arrays([np.asarray(mother, np.int64), np.asarray(frame, np.int64)])
+    return np.nan_to_num(flag.reindex(idx).to_numpy(float), nan=1.0) > 0

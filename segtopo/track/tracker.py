@@ -51,7 +51,7 @@ def track(
     min_daughter_fraction: float = 0.15,
     daughter_balance: float = 0.4,
     persistence: int = 2,
-    division_evidence: str = "mitotic",
+    division_evidence: str = "auto",
     division_persistence: int = 2,
     min_enlargement: float = 2.5,
     pixel_size: float | None = None,
@@ -94,12 +94,13 @@ def track(
         outside), the smaller must be at least this fraction of the larger (0 disables it).
     persistence : int
         Frames a neighbour change must persist to count as a T1 event (see :func:`find_t1`).
-    division_evidence : {"mitotic", "persistence"}
+    division_evidence : {"auto", "mitotic", "persistence"}
         What confirms a division (``divisions`` columns ``confidence``, ``confirmed``; see
-        :mod:`segtopo.track.evidence`): an enlarged (rounded) mother whose daughters do not
-        merge back (the default), or daughters both seen for ``division_persistence``
-        frames without merging back, for movies whose cells do not round up (such as the
-        synthetic ones).
+        :mod:`segtopo.track.evidence`): ``"mitotic"``, an enlarged (rounded) mother whose
+        daughters do not merge back; ``"persistence"``, daughters both seen for
+        ``division_persistence`` frames without merging back, for movies whose cells do not
+        round up (such as the synthetic ones); ``"auto"`` (the default), mitotic when some
+        interior mother of the movie is enlarged, else persistence.
     division_persistence : int
         Frames from a division on (its first frame included) in which the daughters must
         not merge back.
