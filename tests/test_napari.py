@@ -385,8 +385,11 @@ def test_suspects_step_through_frames_and_centre_the_view(viewer, run_dir):
     w.find_button.native.click()
     s = w.suspects
     assert len(s) > 0 and len(viewer.layers["suspects"].data) == len(s)
-    assert (s["kind"] == "division").sum() == len(pd.read_csv(run_dir
-                                                              / "divisions.csv"))
+    divisions = pd.read_csv(run_dir / "divisions.csv")
+    # every unconfirmed division of low confidence is a suspect (all of them without the columns)
+    doubtful = ~divisions["confirmed"] & (divisions["confidence"] < 0.5) \
+        if "confirmed" in divisions else np.ones(len(divisions), bool)
+    assert (s["kind"] == "division").sum() == doubtful.sum()
     for i in (0, 1):
         w.next_button.native.click()
         assert w.current == i
@@ -406,11 +409,16 @@ def test_marks_are_carried_to_later_frames_and_applied_there(viewer, run_dir):
     before = labels.data.copy()
     # merge two interior neighbours of frame 5 with an erase stroke across their edge
     cells = pd.read_csv(run_dir / "cells.csv")
-    c = cells[(cells.frame == 5) & ~cells.is_border].iloc[len(cells) // 40]
     lab5 = before[5]
-    cy, cx = int(round(c.y)), int(round(c.x))
-    row = lab5[cy]
-    right = np.nonzero(row[cx:] != lab5[cy, cx])[0][0] + cx  # first pixel of the next cell
+    # the first interior cell (from the 40th on) whose edge to its right neighbour is clear of
+    # every third cell, so that the stroke touches exactly those two
+    for c in cells[(cells.frame == 5) & ~cells.is_border].iloc[len(cells) // 40:].itertuples():
+        cy, cx = int(round(c.y)), int(round(c.x))
+        row = lab5[cy]
+        right = np.nonzero(row[cx:] != lab5[cy, cx])[0][0] + cx  # first pixel past the cell
+        touched = np.unique(lab5[cy - 3:cy + 4, right - 5:right + 5])
+        if len(touched[touched > 0]) == 2:
+            break
     w.new_correction_button.native.click()
     viewer.dims.set_current_step(0, 5)
     corr = viewer.layers["correction"]

@@ -31,6 +31,12 @@ def _lineage_ids(track_ids: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return root
 
 
+DIVISION_EDGE_COLUMNS = ("coverage", "enlargement", "merged_back", "confidence", "confirmed")
+"""Columns of a ``divisions`` table kept as properties of the mother-to-daughter edges."""
+
+DIVISION_BOOL_COLUMNS = ("merged_back", "confirmed")
+
+
 def tracks_to_graph_arrays(tracks: pd.DataFrame, divisions: pd.DataFrame | None = None):
     """Node ids, edges and their properties of the lineage graph of a ``tracks`` table.
 
@@ -40,8 +46,9 @@ def tracks_to_graph_arrays(tracks: pd.DataFrame, divisions: pd.DataFrame | None 
         One row per cell per frame (``frame``, ``track_id``, ``parent_track_id``, ``y``,
         ``x``, ...). Node ``i`` is row ``i``.
     divisions : DataFrame, optional
-        ``parent_track_id`` and ``coverage``: the coverage becomes an edge property of the
-        mother-to-daughter edges.
+        ``parent_track_id`` and any of :data:`DIVISION_EDGE_COLUMNS` (``coverage`` and the
+        evidence ``enlargement``, ``merged_back``, ``confidence``, ``confirmed``): each
+        becomes an edge property of the mother-to-daughter edges.
 
     Returns
     -------
@@ -50,8 +57,9 @@ def tracks_to_graph_arrays(tracks: pd.DataFrame, divisions: pd.DataFrame | None 
         (source, target) node ids, time increasing along every edge.
     division : (E,) ndarray of bool
         True for mother-to-daughter edges.
-    coverage : (E,) ndarray of float or None
-        NaN on edges that are not divisions; None when ``divisions`` has no coverage.
+    division_props : dict of str -> (E,) ndarray of float
+        One entry per column of :data:`DIVISION_EDGE_COLUMNS` that ``divisions`` has
+        (booleans as 0 / 1), NaN on edges that are not divisions.
     lineage_id : (N,) ndarray of int64
 
     Examples
@@ -59,7 +67,7 @@ def tracks_to_graph_arrays(tracks: pd.DataFrame, divisions: pd.DataFrame | None 
     >>> import pandas as pd
     >>> t = pd.DataFrame({"frame": [0, 1, 1], "track_id": [1, 2, 3],
     ...                   "parent_track_id": [0, 1, 1], "y": [5., 3., 7.], "x": [5., 5., 5.]})
-    >>> nodes, edges, division, coverage, lineage = tracks_to_graph_arrays(t)
+    >>> nodes, edges, division, props, lineage = tracks_to_graph_arrays(t)
     >>> edges.tolist(), division.tolist(), lineage.tolist()
     ([[0, 1], [0, 2]], [True, True], [1, 1, 1])
     """
@@ -82,14 +90,17 @@ def tracks_to_graph_arrays(tracks: pd.DataFrame, divisions: pd.DataFrame | None 
     div_edges = np.column_stack([mothers, kids]).reshape(-1, 2)
     edges = np.concatenate([links.reshape(-1, 2), div_edges]).astype(np.int64)
     division = np.r_[np.zeros(len(links), bool), np.ones(len(div_edges), bool)]
-    coverage = None
-    if divisions is not None and "coverage" in divisions.columns and len(div_edges):
-        cov_of = dict(zip(divisions[C.PARENT_TRACK_ID].astype(np.int64).tolist(),
-                          divisions["coverage"].astype(float).tolist(), strict=True))
-        coverage = np.full(len(edges), np.nan)
-        coverage[len(links):] = [cov_of.get(int(p), np.nan) for p in par[kids]]
+    division_props = {}
+    if divisions is not None and len(div_edges):
+        by_mother = divisions.drop_duplicates(C.PARENT_TRACK_ID).set_index(
+            divisions[C.PARENT_TRACK_ID].drop_duplicates().astype(np.int64))
+        for col in DIVISION_EDGE_COLUMNS:
+            if col in divisions.columns:
+                values = np.full(len(edges), np.nan)
+                values[len(links):] = by_mother[col].astype(float).reindex(par[kids]).to_numpy()
+                division_props[col] = values
     track_ids = tid[starts]
     roots = _lineage_ids(track_ids, par[starts])
     root_of = dict(zip(track_ids.tolist(), roots.tolist(), strict=True))
     lineage = np.array([root_of[int(t)] for t in tid], dtype=np.int64)
-    return np.arange(n, dtype=np.int64), edges, division, coverage, lineage
+    return np.arange(n, dtype=np.int64), edges, division, division_props, lineage

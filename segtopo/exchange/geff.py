@@ -9,8 +9,9 @@ mother's last node has two out-edges). The layout written by :func:`write_geff`:
   ``perimeter``, ``n_neighbors``, ``is_border``, ``ctc_label`` and the micron columns when
   present), plus ``lineage_id`` (the track id of the lineage's founder);
 * edge properties: ``division`` (True on mother-to-daughter edges) and, when the tracker
-  measured it, ``coverage`` (fraction of the mother covered by the daughters; missing on
-  the other edges);
+  measured it, ``coverage`` (fraction of the mother covered by the daughters) and the
+  division evidence ``enlargement``, ``merged_back``, ``confidence``, ``confirmed``
+  (missing on the other edges);
 * metadata: axes ``t`` (type time, unit ``frame``, scale = seconds per frame, scaled unit
   ``second``), ``y`` and ``x`` (type space, unit ``pixel``, scale = microns per pixel,
   scaled unit ``micrometer``), the units OME-NGFF and the GEFF spec list;
@@ -36,7 +37,11 @@ import pandas as pd
 
 from segtopo import _columns as C
 from segtopo._validate import InputError
-from segtopo.exchange._graph import tracks_to_graph_arrays
+from segtopo.exchange._graph import (
+    DIVISION_BOOL_COLUMNS,
+    DIVISION_EDGE_COLUMNS,
+    tracks_to_graph_arrays,
+)
 
 __all__ = ["write_geff", "read_geff"]
 
@@ -130,7 +135,9 @@ def write_geff(path, tracks: pd.DataFrame, divisions: pd.DataFrame | None = None
     tracks : DataFrame
         segtopo's ``tracks`` table (``tracks.csv``): numeric and boolean columns.
     divisions : DataFrame, optional
-        segtopo's ``divisions`` table; its ``coverage`` is kept on the division edges.
+        segtopo's ``divisions`` table; its ``coverage`` and evidence columns
+        (``enlargement``, ``merged_back``, ``confidence``, ``confirmed``) are kept on the
+        division edges.
     pixel_size : float, optional
         Microns per pixel: the scale of the ``y`` and ``x`` axes.
     frame_interval : float, optional
@@ -142,12 +149,12 @@ def write_geff(path, tracks: pd.DataFrame, divisions: pd.DataFrame | None = None
         ``path``. The group passes ``geff.validate_structure``.
     """
     write_arrays = _geff_core().write_arrays
-    node_ids, edges, division, coverage, lineage = tracks_to_graph_arrays(tracks, divisions)
+    node_ids, edges, division, div_props, lineage = tracks_to_graph_arrays(tracks, divisions)
     props = _node_props(tracks, lineage)
     edge_props = {"division": _prop(division)}
-    if coverage is not None:
-        miss = np.isnan(coverage)
-        edge_props["coverage"] = _prop(np.where(miss, 0.0, coverage), miss)
+    for name, values in div_props.items():
+        miss = np.isnan(values)
+        edge_props[name] = _prop(np.where(miss, 0.0, values), miss)
     meta = _metadata(props, pixel_size, frame_interval, [str(c) for c in tracks.columns])
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -219,7 +226,8 @@ def read_geff(path) -> tuple[pd.DataFrame, pd.DataFrame]:
         ``frame`` (first frame of the daughters), ``parent_track_id``, ``daughter_a``,
         ``daughter_b``, ``mother_n_neighbors``, ``mother_frame``, ``y``, ``x`` (the
         mother's last position) and, when the nodes have them, ``mother_area``,
-        ``mother_is_border``, and ``coverage`` when the division edges carry it.
+        ``mother_is_border``, and ``coverage`` and the evidence columns when the division
+        edges carry them.
     """
     read_to_memory = _geff_core().read_to_memory
     from segtopo.lineage import _divisions_from_tracks
@@ -286,12 +294,15 @@ def read_geff(path) -> tuple[pd.DataFrame, pd.DataFrame]:
         divisions["mother_area"] = mothers[C.AREA].to_numpy()
     if C.IS_BORDER in tracks.columns:
         divisions["mother_is_border"] = mothers[C.IS_BORDER].to_numpy(bool)
-    cov = mem["edge_props"].get("coverage")
-    if cov is not None:
-        values = np.asarray(cov["values"], float)
-        miss = cov.get("missing")
+    for name in DIVISION_EDGE_COLUMNS:
+        prop = mem["edge_props"].get(name)
+        if prop is None:
+            continue
+        values = np.asarray(prop["values"], float)
+        miss = prop.get("missing")
         if miss is not None:
             values = np.where(np.asarray(miss), np.nan, values)
         by_mother = pd.Series(values[cross], index=tid[pos[cross, 0]]).groupby(level=0).first()
-        divisions["coverage"] = by_mother.reindex(divisions[C.PARENT_TRACK_ID]).to_numpy()
+        col = by_mother.reindex(divisions[C.PARENT_TRACK_ID]).to_numpy()
+        divisions[name] = col.astype(bool) if name in DIVISION_BOOL_COLUMNS else col
     return tracks, divisions
