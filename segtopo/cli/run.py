@@ -34,13 +34,17 @@ def register(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("source", metavar="SCENE_OR_PATH",
-                   help="scene file (.toml), or a raw image / stack / folder of frames")
+                   help="scene file (.toml), or a raw image / stack / OME-Zarr store / folder "
+                        "of frames")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="local worker processes (default: the cores available)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="dask.distributed scheduler address (e.g. tcp://host:8786); needs "
                         "the 'dask' extra and a file system shared with the workers")
+    p.add_argument("--labels-format", default="tiff", choices=("tiff", "zarr"),
+                   help="labels as labels.tif (default) or as an OME-Zarr label image "
+                        "labels.ome.zarr (napari opens it beside an OME-Zarr movie)")
     p.add_argument("--dry-run", action="store_true",
                    help="print the stacks and stages that would run, then stop")
     p.add_argument("--quiet", action="store_true", help="no plan, progress or summary output")
@@ -88,12 +92,13 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
     plan = pipeline.plan_batch(scene)
     if args.dry_run:
-        print(pipeline.describe_plan(plan))
+        print(pipeline.describe_plan(plan, workers=workers, scheduler=args.scheduler))
         return 0
     log = None if args.quiet else (lambda text: print(text, flush=True))
     result = pipeline.run_batch(plan, args.output, workers=args.workers,
                                 scheduler=args.scheduler,
-                                progress=not args.quiet, log=log)
+                                progress=not args.quiet, log=log,
+                                labels_format=args.labels_format)
     if result.failed and args.quiet:
         for name in result.failed:
             err = result.manifest["stacks"].get(name, {}).get("error")

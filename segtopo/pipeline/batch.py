@@ -16,8 +16,9 @@ from pathlib import Path
 from segtopo import __version__
 from segtopo._atomic import write_json
 from segtopo._validate import InputError
-from segtopo.pipeline.cache import _LOCK, _WORKERS_LOCK, _key, code_version
-from segtopo.pipeline.plan import Plan, _natural, describe_plan, plan_batch
+from segtopo.pipeline.cache import _LOCK, _WORKERS_LOCK, _key, _remove, code_version
+from segtopo.pipeline.frames import IN_FLIGHT
+from segtopo.pipeline.plan import Plan, _natural, describe_plan, frame_parallel, plan_batch
 from segtopo.pipeline.runners import _job_params, _run_stack, _worker_init
 from segtopo.pipeline.scene import _jsonable
 from segtopo.pipeline.summary import (
@@ -141,9 +142,9 @@ def _locked(outdir: Path, *, wait: float | None = None):
 def _remove_partial_files(outdir: Path) -> int:
     """Delete the temporary files an interrupted run left behind (``.<name>.*.tmp``)."""
     n = 0
-    for p in outdir.rglob(".*.tmp"):
-        with contextlib.suppress(OSError):
-            p.unlink()
+    for p in list(outdir.rglob(".*.tmp")):
+        if p.exists() or p.is_symlink():
+            _remove(p)  # a file, or a folder (a Zarr store being written)
             n += 1
     return n
 
@@ -209,13 +210,23 @@ def _execute(jobs: list[dict], *, workers: int, scheduler: str | None,
             raise InputError(f"--scheduler {scheduler}: cannot connect ({exc}); check the "
                              "address (e.g. tcp://host:8786) and that the scheduler runs") from None
         try:
+            if frame_parallel(len(jobs), workers, scheduler):
+                n = max(1, len(client.scheduler_info().get("workers", {})))
+
+                def submit(fn, task):
+                    return client.submit(fn, task, pure=False)
+
+                for job in jobs:
+                    on_result(_run_stack(job, pool=(submit, IN_FLIGHT * n)))
+                return (f"dask.distributed scheduler {scheduler} (the frames of the stack over "
+                        f"{n} workers)")
             futures = client.map(_run_stack, jobs, pure=False)
             for fut in as_completed(futures, loop=client.loop):
                 on_result(fut.result())
         finally:
             client.close()
         return f"dask.distributed scheduler {scheduler}"
-    if workers <= 1 or len(jobs) <= 1:
+    if workers <= 1 or not jobs:
         for job in jobs:
             on_result(_run_stack(job))
         return "in-process (1 worker)"
@@ -227,6 +238,16 @@ def _execute(jobs: list[dict], *, workers: int, scheduler: str | None,
     # cannot tell whether they have. The server imports the stage modules once (before any
     # thread pool exists), so workers start with them loaded instead of each importing them.
     ctx = _worker_context()
+    lock = os.fspath(Path(jobs[0]["outdir"]) / _WORKERS_LOCK)
+    if frame_parallel(len(jobs), workers, scheduler):
+        # fewer stacks than workers (one long movie): each stack in turn, its frames
+        # spread over the workers, the sequential parts here (segtopo.pipeline.frames)
+        with _main_module_hidden(), ProcessPoolExecutor(
+                max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                initargs=(os.getpid(), lock)) as ex:
+            for job in jobs:
+                on_result(_run_stack(job, pool=(ex.submit, IN_FLIGHT * workers)))
+        return f"local processes ({workers} workers, the frames of each stack in parallel)"
     n = min(workers, len(jobs))
 
     def broken(job, exc):
@@ -235,7 +256,6 @@ def _execute(jobs: list[dict], *, workers: int, scheduler: str | None,
                 "keys": {}, "seconds": 0.0, "kind": job["stack"]["kind"],
                 "n_frames": job["stack"]["n_frames"]}
 
-    lock = os.fspath(Path(jobs[0]["outdir"]) / _WORKERS_LOCK)
     with _main_module_hidden(), ProcessPoolExecutor(
             max_workers=n, mp_context=ctx, initializer=_worker_init,
             initargs=(os.getpid(), lock)) as ex:
@@ -267,7 +287,7 @@ def _versions() -> dict:
 
 def run_batch(scene, outdir, *, workers: int | None = None, scheduler: str | None = None,
               progress: bool | None = None, log: Callable[[str], None] | None = None,
-              report: bool = True) -> BatchResult:
+              report: bool = True, labels_format: str = "tiff") -> BatchResult:
     """Run a scene: every needed stage of every stack, then the batch stages and the report.
 
     Parameters
@@ -286,6 +306,9 @@ def run_batch(scene, outdir, *, workers: int | None = None, scheduler: str | Non
         Receives the plan and the terminal summary as text (e.g. ``print``).
     report : bool
         Write ``report.html``.
+    labels_format : {"tiff", "zarr"}
+        The labels of each stack as ``labels.tif`` (one page per frame) or as an OME-Zarr
+        label image ``labels.ome.zarr`` (:func:`segtopo.ngff.write_labels`).
 
     Returns
     -------
@@ -304,11 +327,13 @@ def run_batch(scene, outdir, *, workers: int | None = None, scheduler: str | Non
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise InputError(f"--workers must be an integer >= 1, got {workers!r}")
     workers = available_workers() if workers is None else workers
+    if labels_format not in ("tiff", "zarr"):
+        raise InputError(f"--labels-format must be tiff or zarr, got {labels_format!r}")
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InputError(f"{outdir}: exists and is not a folder; choose another -o folder")
     if log:
-        log(describe_plan(plan))
+        log(describe_plan(plan, workers=workers, scheduler=scheduler))
     t0 = time.perf_counter()
     with _locked(outdir):
         _remove_partial_files(outdir)
@@ -319,7 +344,8 @@ def run_batch(scene, outdir, *, workers: int | None = None, scheduler: str | Non
             jobs.append({"stack": dataclasses.asdict(s), "outdir": os.fspath(outdir.resolve()),
                          "folder": os.fspath(_stack_folder(outdir, plan, s.name).resolve()),
                          "stages": plan.stages[s.name],
-                         "params": {st: _job_params(st, params) for st in plan.stages[s.name]},
+                         "params": {st: _job_params(st, params, labels_format=labels_format)
+                                    for st in plan.stages[s.name]},
                          "version": code_version()})
         results: dict[str, dict] = {}
         manifest = {

@@ -6,6 +6,7 @@ import contextlib
 import functools
 import hashlib
 import json
+import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -37,6 +38,14 @@ def code_version() -> str:
 
 
 def _sha256_file(path, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file's bytes; of a folder (a Zarr store): of its files' names and bytes."""
+    path = Path(path)
+    if path.is_dir():
+        h = hashlib.sha256()
+        for f in sorted(p for p in path.rglob("*") if p.is_file()):
+            h.update(f.relative_to(path).as_posix().encode() + b"\0")
+            h.update(_sha256_file(f, chunk).encode())
+        return h.hexdigest()
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         while True:
@@ -66,7 +75,7 @@ def _valid_record(folder: Path, stage: str, key: str) -> dict | None:
         return None
     for rel, digest in rec.get("outputs", {}).items():
         f = folder / rel
-        if not f.is_file() or _sha256_file(f) != digest:
+        if not f.exists() or _sha256_file(f) != digest:
             return None
     return rec
 
@@ -80,8 +89,16 @@ def _drop_record(folder: Path, stage: str) -> None:
         rec = {}
     p.unlink(missing_ok=True)
     for rel in rec.get("outputs", {}):
+        _remove(folder / rel)
+
+
+def _remove(path: Path) -> None:
+    """Delete an output file or folder (a Zarr store), if it is there."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
         with contextlib.suppress(OSError):
-            (folder / rel).unlink()
+            path.unlink()
 
 
 def _write_record(folder: Path, stage: str, key: str, outputs: Iterable[str], seconds: float):

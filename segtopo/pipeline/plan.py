@@ -63,15 +63,17 @@ _LABEL_NAME = re.compile(r"(_masks?$|^mask\d*$|^man_(seg|track)\d*$|_labels?$|^l
 
 def _stem(p: Path) -> str:
     name = p.name
-    for suf in (".ome.tiff", ".ome.tif", ".tiff", ".tif", ".png"):
+    for suf in (".ome.tiff", ".ome.tif", ".tiff", ".tif", ".png", ".ome.zarr", ".zarr"):
         if name.lower().endswith(suf):
             return name[: -len(suf)]
     return p.stem
 
 
 def _auto_kind(p: Path) -> str:
-    from segtopo import io
+    from segtopo import io, ngff
 
+    if ngff.is_zarr(p):  # an OME-Zarr label image says so in its metadata
+        return "labels" if ngff._Image(p).is_label or _LABEL_NAME.search(_stem(p)) else "raw"
     if p.is_dir():
         if io.find_tissue_analyzer(p):
             return "tissue_analyzer"
@@ -108,7 +110,7 @@ def _aux_path(template: str | None, root: Path, stem: str, name: str, what: str,
 
 
 def _resolve_input(spec: InputSpec, index: int, scene: Scene) -> list[Stack]:
-    from segtopo import io
+    from segtopo import io, ngff
 
     st = _SceneText(scene.source, scene.text)
     where = st.where("inputs", "path", index)
@@ -155,7 +157,14 @@ def _resolve_input(spec: InputSpec, index: int, scene: Scene) -> list[Stack]:
                 ))
             continue
         lineage_file = None
-        if kind == "ctc":
+        if ngff.is_zarr(m):  # an OME-Zarr store: one stack, frames read lazily
+            if kind not in ("raw", "labels"):
+                raise InputError(f"{where}: {m} is an OME-Zarr store; it can be kind = "
+                                 f"\"raw\" or \"labels\", not {kind!r}")
+            files = [m]
+            infos = [ngff.image_info(m, axes=spec.axes)]
+            stem = _stem(m)
+        elif kind == "ctc":
             from segtopo import lineage
 
             if not m.is_dir():
@@ -314,8 +323,56 @@ def plan_batch(scene) -> Plan:
                 flat=scene.source is None and len(stacks) == 1)
 
 
-def describe_plan(plan: Plan) -> str:
-    """Return the plan as text: the stacks, the stages that run and those skipped, and why."""
+def frame_parallel(n_stacks: int, workers: int, scheduler: str | None) -> bool:
+    """Whether the frames of each stack, rather than the stacks, are spread over the workers.
+
+    So when there are fewer stacks than local workers (one long movie on every core), or a
+    single stack on a dask cluster.
+    """
+    if scheduler:
+        return n_stacks == 1
+    return workers > 1 and 0 < n_stacks < workers
+
+
+def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None) -> str:
+    """How the work of a run is split over the workers (a few lines of text)."""
+    from segtopo.pipeline import frames as F
+
+    n = len(plan.stacks)
+    where = f"the dask cluster at {scheduler}" if scheduler else f"{workers} local workers"
+    if not n:
+        return "how the work is split: no stack to run"
+    if not frame_parallel(n, workers, scheduler):
+        if workers <= 1 and not scheduler:
+            return ("how the work is split: everything in this process, stack by stack, "
+                    "frame by frame")
+        return (f"how the work is split: {n} stacks over {where}, one stack per worker at a "
+                "time (its frames in order, streamed); pooled tables and the report here")
+    frames = sum(s.n_frames for s in plan.stacks)
+    lines = [f"how the work is split: the frames of {'each' if n > 1 else 'the'} stack "
+             f"({frames} frames) over {where}:"]
+    if any(plan.stages[s.name][0] == "segment" for s in plan.stacks):
+        lines.append(f"  segment   in windows of {F.WINDOW} frames on the workers (with the "
+                     "drift between their frames); the temporal pass (mitotic daughters) here, "
+                     "in frame order (sequential: its state reaches back over all frames)")
+    lines.append(f"  topology  cell tables in chunks of {F.TABLE_CHUNK} frames on the workers, "
+                 "written here in frame order")
+    rest = [st for st in ("cedh", "track", "sigma", "a_n", "figures")
+            if any(st in plan.stages[s.name] for s in plan.stacks)]
+    if rest:
+        lines.append(f"  {', '.join(rest)} here, sequential (cheap beside segmentation; "
+                     "tracking links frame t to t+1 in order)")
+    lines.append(f"  at most {F.IN_FLIGHT} tasks in flight per worker: memory does not grow "
+                 "with the number of frames")
+    return "\n".join(lines)
+
+
+def describe_plan(plan: Plan, *, workers: int | None = None,
+                  scheduler: str | None = None) -> str:
+    """Return the plan as text: the stacks, the stages that run and those skipped, and why.
+
+    With ``workers`` or ``scheduler``, also how the work is split (:func:`describe_split`).
+    """
     n_t = sum(s.n_frames >= 2 for s in plan.stacks)
     lines = [f"scene {plan.scene.name!r}: {len(plan.stacks)} stack(s) "
              f"({n_t} time-lapse, {len(plan.stacks) - n_t} single image)"]
@@ -347,4 +404,6 @@ def describe_plan(plan: Plan) -> str:
         lines.append("skipped:")
         for st, reason in plan.skipped:
             lines.append(f"  {st:<9} {reason}")
+    if workers is not None or scheduler:
+        lines.append(describe_split(plan, workers=workers or 1, scheduler=scheduler))
     return "\n".join(lines)

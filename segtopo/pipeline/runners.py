@@ -16,18 +16,26 @@ import pandas as pd
 from segtopo import _columns as C
 from segtopo._atomic import atomic_path, save_figure, write_csv, write_json
 from segtopo._validate import InputError
-from segtopo.pipeline.cache import _drop_record, _key, _sha256_file, _valid_record, _write_record
+from segtopo.pipeline.cache import (
+    _drop_record,
+    _key,
+    _remove,
+    _sha256_file,
+    _valid_record,
+    _write_record,
+)
 from segtopo.pipeline.plan import Stack
 from segtopo.pipeline.scene import _jsonable
 from segtopo.pipeline.stages import STAGES
 
 
 def _iter_raw_frames(stack: Stack) -> Iterator[np.ndarray]:
-    from segtopo import io
+    from segtopo import io, ngff
 
     for src in stack.sources:
-        yield from io.iter_frames(src, axes=stack.axes, projection=stack.projection,
-                                  channel=stack.channel)
+        read = ngff.iter_frames if ngff.is_zarr(src) else io.iter_frames
+        yield from read(src, axes=stack.axes, projection=stack.projection,
+                        channel=stack.channel)
 
 
 def _iter_input_labels(stack: Stack) -> Iterator[np.ndarray]:
@@ -36,8 +44,11 @@ def _iter_input_labels(stack: Stack) -> Iterator[np.ndarray]:
     if stack.kind == "tissue_analyzer":
         yield io.read_tissue_analyzer(Path(stack.sources[0]).parent)
         return
+    from segtopo import ngff
+
     for src in stack.sources:
-        yield from io.iter_label_frames(src, axes=stack.axes)
+        read = ngff.iter_label_frames if ngff.is_zarr(src) else io.iter_label_frames
+        yield from read(src, axes=stack.axes)
 
 
 def _aux_frames(path: str | None, n_frames: int):
@@ -67,9 +78,17 @@ class _LabelOverflow(Exception):
     pass
 
 
+_LABEL_FILES = {"tiff": "labels.tif", "zarr": "labels.ome.zarr"}
+"""The labels output of a stack, by ``labels_format``."""
+
+
 def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: int, shape,
-                       dtype=np.uint16) -> None:
-    """Stream label frames into one compressed TIFF (one page per frame), atomically."""
+                       dtype=np.uint16, stack: Stack | None = None) -> None:
+    """Stream label frames into one compressed TIFF (one page per frame), atomically.
+
+    A ``path`` ending in ``.zarr`` is written as an OME-Zarr label image instead
+    (:func:`segtopo.ngff.write_labels`, with the stack's pixel size and frame interval).
+    """
     import tifffile
 
     top = np.iinfo(dtype).max
@@ -87,6 +106,15 @@ def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: in
         if count != n_frames:
             raise InputError(f"expected {n_frames} frames, read {count}")
 
+    if path.name.endswith(".zarr"):
+        from segtopo import ngff
+
+        image = stack.sources[0] if stack and stack.kind == "raw" and len(stack.sources) == 1 \
+            and ngff.is_zarr(stack.sources[0]) else None
+        ngff.write_labels(path, pages(), n_frames=n_frames, shape=shape, dtype=dtype,
+                          pixel_size=stack.pixel_size if stack else None,
+                          frame_interval=stack.frame_interval if stack else None, image=image)
+        return
     full = (n_frames, *shape) if n_frames > 1 else tuple(shape)
     axes = "TYX" if n_frames > 1 else "YX"
     with atomic_path(path) as tmp:
@@ -94,66 +122,140 @@ def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: in
                          photometric="minisblack", metadata={"axes": axes})
 
 
-def _labels_frames(folder: Path) -> Iterator[np.ndarray]:
-    """The label frames of a stack's ``labels.tif``, one page at a time."""
+def _labels_path(folder: Path) -> Path:
+    """The labels output of a stack folder: ``labels.tif``, or ``labels.ome.zarr``."""
+    zarr = folder / _LABEL_FILES["zarr"]
+    return zarr if zarr.is_dir() and not (folder / _LABEL_FILES["tiff"]).is_file() \
+        else folder / _LABEL_FILES["tiff"]
+
+
+def _label_pages(path, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
+    """Label frames ``start`` .. ``stop - 1`` of a labels output, one at a time (int32)."""
+    path = Path(path)
+    if path.name.endswith(".zarr"):
+        import zarr
+
+        arr = zarr.open_group(str(path), mode="r")["0"]
+        stop = arr.shape[0] if stop is None else min(stop, arr.shape[0])
+        for k in range(start, stop):
+            yield np.asarray(arr[k]).astype(np.int32, copy=False)
+        return
     import tifffile
 
-    with tifffile.TiffFile(folder / "labels.tif") as tif:
-        for page in tif.pages:
-            yield page.asarray().astype(np.int32, copy=False)
+    with tifffile.TiffFile(path) as tif:
+        stop = len(tif.pages) if stop is None else min(stop, len(tif.pages))
+        for k in range(start, stop):
+            yield tif.pages[k].asarray().astype(np.int32, copy=False)
+
+
+def _labels_frames(folder: Path) -> Iterator[np.ndarray]:
+    """The label frames of a stack's labels output, one at a time."""
+    yield from _label_pages(_labels_path(folder))
+
+
+def _n_label_frames(path: Path) -> int:
+    if path.name.endswith(".zarr"):
+        import zarr
+
+        return int(zarr.open_group(str(path), mode="r")["0"].shape[0])
+    import tifffile
+
+    with tifffile.TiffFile(path) as tif:
+        return len(tif.pages)
 
 
 def _read_frame(folder: Path, k: int) -> np.ndarray:
-    import tifffile
+    path = _labels_path(folder)
+    k = min(k, _n_label_frames(path) - 1)
+    return next(_label_pages(path, k, k + 1))
 
-    with tifffile.TiffFile(folder / "labels.tif") as tif:
-        return tif.pages[min(k, len(tif.pages) - 1)].asarray().astype(np.int32)
+
+def _segment_tasks(stack: Stack, kw: dict, *, window: int, drift: bool) -> Iterator[dict]:
+    """The frames of a raw stack (with per-frame corrections and masks), window by window."""
+    corr = _aux_frames(stack.correction, stack.n_frames)
+    mask = _aux_frames(stack.mask, stack.n_frames)
+    frames, extras = [], []
+    for frame, c, m in zip(_iter_raw_frames(stack), _per_frame(corr, stack.n_frames),
+                           _per_frame(mask, stack.n_frames), strict=False):
+        extra = {}
+        if c is not None:
+            extra["correction"] = c
+        if m is not None:
+            extra["mask"] = np.asarray(m) != 0
+        frames.append(frame)
+        extras.append(extra)
+        if len(frames) == window:
+            yield {"frames": frames, "extras": extras, "options": kw, "drift": drift}
+            frames, extras = [], []
+    if frames:
+        yield {"frames": frames, "extras": extras, "options": kw, "drift": drift}
 
 
-def _run_segment(stack: Stack, folder: Path, kw: dict) -> list[str]:
-    from segtopo import segment as S
+def _labels_output(stack: Stack, folder: Path, kw: dict) -> Path:
+    """Where the labels go (``_labels_format`` of the stage's parameters); drop the other."""
+    fmt = kw.pop("_labels_format", "tiff")
+    for other, name in _LABEL_FILES.items():
+        if other != fmt:
+            _remove(folder / name)
+    return folder / _LABEL_FILES[fmt]
 
-    def frames(dtype):
-        corr = _aux_frames(stack.correction, stack.n_frames)
-        mask = _aux_frames(stack.mask, stack.n_frames)
-        masks = (None if m is None else np.asarray(m) != 0
-                 for m in _per_frame(mask, stack.n_frames))
+
+def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
+    from segtopo.pipeline import frames as F
+
+    out = _labels_output(stack, folder, kw)
+    submit, in_flight = (None, 1) if pool is None else pool
+
+    def frames():
         # a time-lapse is segmented as one (streamed): daughters of rounded, dividing cells
-        # that a frame merges with a neighbour are split back (segment_stack, temporal=True)
-        yield from S.segment_stack(_iter_raw_frames(stack),
-                                   correction=_per_frame(corr, stack.n_frames), mask=masks, **kw)
+        # that a frame merges with a neighbour are split back (segment_stack, temporal=True).
+        # Windows of frames are segmented on the workers (with the drift between their
+        # frames); the temporal pass runs here, in order (segtopo.pipeline.frames).
+        tasks = _segment_tasks(stack, kw, window=F.WINDOW, drift=submit is not None)
+        windows = F.ordered(submit, F.segment_window, tasks, in_flight=in_flight)
+        yield from F.temporal_pass(windows)
 
     try:
-        _write_label_stack(folder / "labels.tif", frames(np.uint16), n_frames=stack.n_frames,
-                           shape=stack.shape)
+        _write_label_stack(out, frames(), n_frames=stack.n_frames, shape=stack.shape,
+                           stack=stack)
     except _LabelOverflow:
-        _write_label_stack(folder / "labels.tif", frames(np.uint32), n_frames=stack.n_frames,
-                           shape=stack.shape, dtype=np.uint32)
-    return ["labels.tif"]
+        _write_label_stack(out, frames(), n_frames=stack.n_frames, shape=stack.shape,
+                           dtype=np.uint32, stack=stack)
+    return [out.name]
 
 
 def _run_labels(stack: Stack, folder: Path, kw: dict) -> list[str]:
+    out = _labels_output(stack, folder, kw)
     try:
-        _write_label_stack(folder / "labels.tif", _iter_input_labels(stack),
-                           n_frames=stack.n_frames, shape=stack.shape)
+        _write_label_stack(out, _iter_input_labels(stack), n_frames=stack.n_frames,
+                           shape=stack.shape, stack=stack)
     except _LabelOverflow:
-        _write_label_stack(folder / "labels.tif", _iter_input_labels(stack),
-                           n_frames=stack.n_frames, shape=stack.shape, dtype=np.uint32)
-    return ["labels.tif"]
+        _write_label_stack(out, _iter_input_labels(stack), n_frames=stack.n_frames,
+                           shape=stack.shape, dtype=np.uint32, stack=stack)
+    return [out.name]
 
 
-def _run_topology(stack: Stack, folder: Path, kw: dict) -> list[str]:
-    from segtopo import topology as T
+def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
+    from segtopo.pipeline import frames as F
 
+    submit, in_flight = (None, 1) if pool is None else pool
     mask = _aux_frames(stack.mask, stack.n_frames)
-    tables = [
-        T.cell_table(lab, frame=t, pixel_size=stack.pixel_size,
-                     mask=None if m is None else np.asarray(m) != 0, **kw)
-        for t, (lab, m) in enumerate(zip(_labels_frames(folder),
-                                         _per_frame(mask, stack.n_frames), strict=False))
-    ]
-    cells = pd.concat(tables, ignore_index=True)
-    write_csv(folder / "cells.csv", cells)
+    masks = _per_frame(mask, stack.n_frames)
+    labels = os.fspath(_labels_path(folder))
+
+    def tasks():
+        for a in range(0, stack.n_frames, F.TABLE_CHUNK):
+            b = min(a + F.TABLE_CHUNK, stack.n_frames)
+            ms = [next(masks) for _ in range(a, b)]
+            yield {"labels": labels, "start": a, "stop": b, "pixel_size": stack.pixel_size,
+                   "masks": None if all(m is None for m in ms) else ms, "options": kw}
+
+    # the table is written chunk by chunk as the chunks come, in frame order (the same
+    # text as one write of the whole table: same columns, same dtypes, same float format)
+    with atomic_path(folder / "cells.csv") as tmp, open(tmp, "w", newline="") as fh:
+        for i, table in enumerate(F.ordered(submit, F.table_chunk, tasks(),
+                                            in_flight=in_flight)):
+            table.to_csv(fh, index=False, header=i == 0, lineterminator="\n")
     return ["cells.csv"]
 
 
@@ -326,9 +428,14 @@ def _upstream(stage: str, stages: list[str]) -> list[str]:
     return out
 
 
-def _job_params(stage: str, params: dict) -> dict:
-    """The parameters a stage runs with (tracking shares the neighbour rule of topology)."""
+def _job_params(stage: str, params: dict, *, labels_format: str = "tiff") -> dict:
+    """The parameters a stage runs with (tracking shares the neighbour rule of topology).
+
+    The first stage also gets the format of the labels it writes (a part of its key).
+    """
     out = dict(params.get(stage, {}))
+    if stage in ("segment", "labels") and labels_format != "tiff":
+        out["_labels_format"] = labels_format
     if stage == "track":
         topo = params.get("topology", {})
         out["_topology"] = {"background": topo.get("background", 0),
@@ -386,8 +493,15 @@ def _cpu_wait() -> float:
         return 0.0
 
 
-def _run_stack(job: dict) -> dict:
+_FRAME_PARALLEL = ("segment", "topology")
+"""Stages whose frames are spread over the workers when a stack runs frame-parallel."""
+
+
+def _run_stack(job: dict, pool: tuple | None = None) -> dict:
     """Run (or take from the cache) every stage of one stack; never raises.
+
+    ``pool`` is ``(submit, in_flight)`` to spread the frames of the frame-parallel stages
+    over workers (:mod:`segtopo.pipeline.frames`); None computes everything here.
 
     Returns
     -------
@@ -423,7 +537,8 @@ def _run_stack(job: dict) -> dict:
             else:
                 _drop_record(folder, stage)
                 t0 = time.perf_counter()
-                outputs = _RUNNERS[stage](stack, folder, dict(params))
+                extra = {"pool": pool} if pool is not None and stage in _FRAME_PARALLEL else {}
+                outputs = _RUNNERS[stage](stack, folder, dict(params), **extra)
                 dt = time.perf_counter() - t0
                 _write_record(folder, stage, key, outputs, dt)
                 out["stages"][stage] = {"cached": False, "seconds": round(dt, 4),

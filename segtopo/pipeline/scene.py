@@ -598,7 +598,8 @@ def implicit_scene(path, *, kind: str = "auto", axes: str | None = None,
             continue
         given = (segment or {}) if stage == "segment" else {}
         params[stage] = _build_params(stage_params(stage), dict(given), st, stage)
-    return Scene(name=p.stem or p.name, source=None, root=p.resolve().parent, inputs=(spec,),
+    name = p.name[: -len(".ome.zarr")] if p.name.lower().endswith(".ome.zarr") else p.stem
+    return Scene(name=name or p.name, source=None, root=p.resolve().parent, inputs=(spec,),
                  params=params, text="", description=f"segtopo run {p}")
 
 
