@@ -84,93 +84,32 @@ def segment_window(task: dict) -> list[tuple]:
     Parameters
     ----------
     task : dict
-        ``frames`` (list of 2D arrays), ``extras`` (per frame: dict of per-frame
-        ``correction`` / ``mask``), ``options`` (keyword arguments of ``segment``),
-        ``drift`` (compute the drift between consecutive frames of the window).
+        ``frames`` (list of 2D arrays), ``extras`` (per frame: dict of its ``correction``
+        and ``mask``, when the stack has them), ``options`` (keyword arguments of
+        ``segment``), ``drift`` (also compute the drift between consecutive frames).
 
     Returns
     -------
     list of (labels, ridge, drift, fixed)
-        Per frame: its labels, the ridge data of its segmentation (which the temporal pass
-        reuses to split daughters), the drift from the window's previous frame to it (None
-        for the first frame of the window, or without ``drift``), and whether the frame is
-        authoritative (a correction mask with marks, or user seeds: never split).
+        :func:`segtopo.segment.segment_frames` of the window.
     """
     from segtopo import segment as S
 
-    options = {**S._segment_defaults(), **task["options"]}
-    out = []
-    prev = None
-    for frame, extra in zip(task["frames"], task["extras"], strict=True):
-        user = {**task["options"], **extra}
-        lab, ridge = S._segment_image(frame, **{**options, **extra})
-        drift = None
-        if task["drift"] and prev is not None:
-            from segtopo._drift import estimate_drift
-
-            drift = estimate_drift(prev, lab)
-        fixed = user.get("seeds") is not None or (
-            user.get("correction") is not None and bool(np.any(user["correction"])))
-        out.append((lab, ridge, drift, fixed))
-        prev = lab
-    return out
+    per_frame = {key: [e.get(key) for e in task["extras"]] for key in ("correction", "mask")
+                 if any(key in e for e in task["extras"])}
+    return list(S.segment_frames(task["frames"], drift=task["drift"], **task["options"],
+                                 **per_frame))
 
 
 def temporal_pass(windows: Iterable[list[tuple]], *, temporal: bool = True) -> Iterator:
-    """The sequential temporal layer over the segmented windows, in time order.
+    """The sequential temporal layer over the windows' results, in time order.
 
-    Yields the final labels of each frame: exactly :func:`segtopo.segment.segment_stack`'s
-    for the same frames and options (the drifts the windows computed are used only where
-    they are the drift the serial pass would compute: same previous labels, same frame).
+    :func:`segtopo.segment.temporal_pass` of the windows' frames, one after another: the
+    labels of :func:`segtopo.segment.segment_stack`.
     """
-    tracker = _HintedTracker() if temporal else None
-    for window in windows:
-        for lab, ridge, drift, fixed in window:
-            yield lab if tracker is None else tracker.step(lab, ridge, split=not fixed,
-                                                           drift=drift)
-
-
-def _tracker_base():
     from segtopo import segment as S
 
-    return S._MitosisTracker
-
-
-class _HintedTracker:
-    """segment_stack's mitosis tracker, taking the drift a worker computed when it applies.
-
-    The tracker moves the previous frame's labels by the drift between them and the new
-    frame (``_moved_prev``). A worker computed that drift between the *unsplit* labels of
-    the two frames; it is the drift the tracker needs exactly when the previous frame was
-    not split (the tracker kept the very array the worker segmented), which is checked by
-    identity. Otherwise the tracker estimates it itself, as in the serial run.
-    """
-
-    def __init__(self):
-        base = _tracker_base()
-        hinted = self
-
-        class Tracker(base):
-            def _moved_prev(self, lab):
-                if hinted._drift is None:
-                    return super()._moved_prev(lab)
-                from segtopo import segment as S
-
-                dy, dx = hinted._drift
-                return S._shift_labels(self.prev, int(round(dy)), int(round(dx)))
-
-        self._tracker = Tracker()
-        self._drift = None
-        self._raw_prev = None  # the unsplit labels of the previous frame
-
-    def step(self, lab, ridge, *, split: bool, drift=None):
-        """The temporal step of one frame (see ``segment_stack``); returns its labels."""
-        ok = drift is not None and self._raw_prev is not None \
-            and self._tracker.prev is self._raw_prev
-        self._drift = drift if ok else None
-        out = self._tracker.step(lab, ridge, split=split)
-        self._raw_prev = lab
-        return out
+    yield from S.temporal_pass((f for window in windows for f in window), temporal=temporal)
 
 
 def table_chunk(task: dict):

@@ -138,7 +138,7 @@ from segtopo.segment.diameter import estimate_cell_diameter
 from segtopo.segment.frame import _segment_defaults as _segment_defaults
 from segtopo.segment.frame import _segment_image as _segment_image
 from segtopo.segment.frame import segment
-from segtopo.segment.stack import segment_stack
+from segtopo.segment.stack import segment_frames, segment_stack, temporal_pass
 from segtopo.segment.vertices import _VERTEX_JOIN as _VERTEX_JOIN
 from segtopo.segment.vertices import _redraw_vertex as _redraw_vertex
 from segtopo.segment.vertices import _resolve_vertices as _resolve_vertices
@@ -151,6 +151,8 @@ from segtopo.segment.watershed import _ridge_map as _ridge_map
 __all__ = [
     "segment",
     "segment_stack",
+    "segment_frames",
+    "temporal_pass",
     "estimate_cell_diameter",
     "CORRECTION_VALUES",
 ]

@@ -14,7 +14,7 @@ import numpy as np
 
 from segtopo._validate import InputError
 from segtopo.segment.frame import _segment_defaults, _segment_image
-from segtopo.segment.mitosis import _MitosisTracker
+from segtopo.segment.mitosis import _MitosisTracker, _shift_labels
 
 
 def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Iterator[np.ndarray]:
@@ -90,6 +90,35 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
     """
     if not isinstance(temporal, bool | np.bool_):
         raise InputError(f"temporal must be True or False, got {temporal!r}")
+    yield from temporal_pass(segment_frames(frames, **kwargs), temporal=temporal)
+
+
+def segment_frames(frames: Iterable, *, drift: bool = False, **kwargs) -> Iterator[tuple]:
+    """The per-frame part of :func:`segment_stack`: every frame segmented on its own.
+
+    :func:`segment_stack` is ``temporal_pass(segment_frames(frames, **kwargs))``. The
+    frames of a stack can be cut into windows, each given to this function on another
+    worker, and the windows' results fed in time order to :func:`temporal_pass`: the labels
+    are those of :func:`segment_stack`, byte for byte (``segtopo.pipeline.frames``).
+
+    Parameters
+    ----------
+    frames : iterable of (M, N) ndarray
+    drift : bool
+        Also estimate the drift of the tissue from each frame to the next
+        (``segtopo.track.estimate_drift`` of their labels), the costly pairwise part of the
+        temporal pass, so that it is computed here rather than in the sequential pass.
+    **kwargs
+        As in :func:`segment_stack`.
+
+    Yields
+    ------
+    (labels, ridge, drift, fixed)
+        Per frame: its labels (as :func:`segment` gives them), the ridge data of its
+        segmentation, the drift from the previous frame *of this call* (None for the first
+        one, or without ``drift``) and whether the frame is authoritative (user seeds, or a
+        correction mask with marks: never split).
+    """
     per_frame = {}
     for key in ("correction", "seeds", "mask"):
         val = kwargs.get(key)
@@ -101,7 +130,7 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
     for key in kwargs:
         if key not in options:
             raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")
-    mitosis = _MitosisTracker() if temporal else None
+    prev = None
     for i, frame in enumerate(frames):
         extra = {}
         for key, it in per_frame.items():
@@ -120,9 +149,65 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, **kwargs) -> Itera
             )
         user = {**kwargs, **extra}
         lab, ridge = _segment_image(frame, **{**options, **user})
-        if mitosis is not None:
-            fixed = user.get("seeds") is not None or (
-                user.get("correction") is not None and np.any(user["correction"])
-            )
-            lab = mitosis.step(lab, ridge, split=not fixed)
-        yield lab
+        fixed = user.get("seeds") is not None or (
+            user.get("correction") is not None and bool(np.any(user["correction"]))
+        )
+        shift = None
+        if drift and prev is not None and prev.shape == lab.shape:
+            from segtopo._drift import estimate_drift
+
+            shift = estimate_drift(prev, lab)
+        yield lab, ridge, shift, fixed
+        prev = lab
+
+
+def temporal_pass(segmented: Iterable[tuple], *, temporal: bool = True) -> Iterator[np.ndarray]:
+    """The sequential part of :func:`segment_stack`: the temporal layer, in time order.
+
+    Parameters
+    ----------
+    segmented : iterable of (labels, ridge, drift, fixed)
+        What :func:`segment_frames` yields, for every frame of the stack in time order
+        (possibly from several calls, one per window of frames).
+    temporal : bool
+        False yields the labels as they are.
+
+    Yields
+    ------
+    labels : (M, N) ndarray of int32
+
+    Notes
+    -----
+    The temporal layer carries a state from frame to frame (the previous labels, the cells
+    seen growing, the cells in mitosis) that reaches back over the whole movie, so it runs
+    once, in order. A drift given with a frame is used when it is the drift this pass needs:
+    the previous frame's labels are the very array the drift was computed from (the previous
+    frame was not split); otherwise it is estimated again here, as :func:`segment_stack` does.
+    """
+    mitosis = _HintedTracker() if temporal else None
+    for lab, ridge, shift, fixed in segmented:
+        yield lab if mitosis is None else mitosis.step(lab, ridge, split=not fixed,
+                                                       drift=shift)
+
+
+class _HintedTracker(_MitosisTracker):
+    """The mitosis tracker, taking a drift computed elsewhere when it applies (see above)."""
+
+    def __init__(self):
+        super().__init__()
+        self._hint = None
+        self._raw_prev = None  # the previous frame's labels as segmented (unsplit)
+
+    def step(self, lab: np.ndarray, ridge, *, split: bool, drift=None) -> np.ndarray:
+        """:meth:`_MitosisTracker.step`, with the drift from the previous unsplit frame."""
+        ok = drift is not None and self._raw_prev is not None and self.prev is self._raw_prev
+        self._hint = drift if ok else None
+        out = super().step(lab, ridge, split=split)
+        self._raw_prev = lab
+        return out
+
+    def _moved_prev(self, lab):
+        if self._hint is None:
+            return super()._moved_prev(lab)
+        dy, dx = self._hint
+        return _shift_labels(self.prev, int(round(dy)), int(round(dx)))

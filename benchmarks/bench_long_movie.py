@@ -1,0 +1,251 @@
+"""One long movie: 1 and 2 local workers and a 2-worker Dask LocalCluster, in one run.
+
+    python benchmarks/bench_long_movie.py            # 200 frames of 1024 x 1024
+    python benchmarks/bench_long_movie.py --quick    # 60 frames of 512 x 512
+
+Builds a synthetic raw time-lapse (segtopo.synthetic.proliferating_timelapse: a drifting,
+dividing tissue, membranes rendered with noise) and a movie a tenth as long (its first
+frames). To keep the set-up short, ``--distinct`` frames are simulated and played forward
+and back (0, 1, ..., K-1, K-2, ..., 0, 1, ...): every frame is segmented and tracked as
+any other (the reversed stretches show cells merging instead of dividing), so the costs
+are those of a real movie of that length. Then ``segtopo run MOVIE -o OUT`` runs, a fresh
+process each, with ``--workers 1``, ``--workers 2`` and ``--scheduler`` of a 2-worker
+``distributed.LocalCluster`` (one thread each), on the long and the short movie, and on
+the long movie stored as OME-Zarr (``--workers 2``). Printed and written to
+``benchmarks/results/long_movie.csv``:
+
+* wall time of the run (``run_batch``, without interpreter and cluster start-up), best of
+  ``--repeats``, and the speed-up over one worker;
+* peak memory: the largest sum of the resident sizes of the run's process tree (the main
+  process, its worker processes, the cluster's processes), sampled every 50 ms;
+* whether every output file is byte-identical to the one-worker run (TIFF and OME-Zarr
+  inputs give the same tables);
+* the reference measured in the same run: the speed-up of two processes over one on a
+  pure-Python CPU loop (bench_workers.py), i.e. the most two workers can gain on this
+  machine right now, and the load average;
+* per-frame cost of each stage (one worker): segmentation of one frame, the drift between
+  two frames, the sequential temporal pass, a cell table (measured in this process on the
+  first frames), and tracking, sigma_n, T1 rates, CEDH, figures from the one-worker run's
+  manifest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import tifffile
+
+sys.path.insert(0, os.fspath(Path(__file__).resolve().parent))
+from bench_workers import cpu_ceiling, files  # noqa: E402
+
+from segtopo import ngff, synthetic  # noqa: E402
+from segtopo._atomic import write_csv  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+_RUNNER = r"""
+import json, sys, time
+from segtopo import pipeline
+movie, out, mode = sys.argv[1:4]
+def run(**kw):
+    t0 = time.perf_counter()
+    res = pipeline.run_batch(pipeline.implicit_scene(movie, frame_interval=300.0), out,
+                             progress=False, report=False, **kw)
+    assert res.exit_code == 0, res.manifest
+    return time.perf_counter() - t0
+if mode == "dask":
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        seconds = run(scheduler=cluster.scheduler_address)
+else:
+    seconds = run(workers=int(mode))
+print(json.dumps({"seconds": seconds}))
+"""
+
+
+def make_movie(path: Path, *, frames: int, size: int, distinct: int, seed: int = 0):
+    """A raw TIFF movie of ``frames`` frames, ``distinct`` of them simulated (ping-pong)."""
+    k = max(2, min(distinct, frames))
+    tl = synthetic.proliferating_timelapse((size, size), n_frames=k, cell_diameter=20.0,
+                                           sigma_A=0.002, seed=seed)
+    period = 2 * k - 2
+    order = [t % period if t % period < k else period - t % period for t in range(frames)]
+    tifffile.imwrite(path, (tl.images[i] for i in order), shape=(frames, size, size),
+                     dtype=tl.images.dtype, photometric="minisblack", metadata={"axes": "TYX"})
+    return tl.images[: min(k, 8)]
+
+
+def to_zarr(tif: Path, store: Path) -> None:
+    from segtopo import io
+
+    info = io.image_info(tif)
+    ngff.write_image(store, io.iter_frames(tif), n_frames=info.n_frames, shape=info.shape[1:],
+                     dtype=info.dtype)
+
+
+def run(movie: Path, out: Path, mode: str) -> dict:
+    """One ``segtopo run`` in a fresh process; its wall time and the tree's peak memory."""
+    import psutil
+
+    proc = subprocess.Popen([sys.executable, "-c", _RUNNER, os.fspath(movie), os.fspath(out),
+                             mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peak = [0]
+    stop = threading.Event()
+
+    def sample():
+        try:
+            root = psutil.Process(proc.pid)
+        except psutil.Error:
+            return
+        while not stop.is_set():
+            total = 0
+            try:
+                for p in [root, *root.children(recursive=True)]:
+                    try:
+                        total += p.memory_info().rss
+                    except psutil.Error:
+                        pass
+            except psutil.Error:
+                break
+            peak[0] = max(peak[0], total)
+            time.sleep(0.05)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    stdout, stderr = proc.communicate()
+    stop.set()
+    th.join()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{mode} on {movie.name} failed:\n{stderr[-3000:]}")
+    seconds = json.loads(stdout.strip().splitlines()[-1])["seconds"]
+    return {"seconds": seconds, "peak_mib": peak[0] / 2**20}
+
+
+def stage_costs(frames, manifest: dict, n_frames: int) -> dict:
+    """Seconds per frame of each stage (see the module docstring)."""
+    from segtopo import topology
+    from segtopo.pipeline import frames as F
+
+    t0 = time.perf_counter()
+    win = F.segment_window({"frames": list(frames), "extras": [{}] * len(frames),
+                            "options": {}, "drift": True})
+    seg_drift = (time.perf_counter() - t0) / len(frames)
+    t0 = time.perf_counter()
+    F.segment_window({"frames": list(frames), "extras": [{}] * len(frames), "options": {},
+                      "drift": False})
+    seg = (time.perf_counter() - t0) / len(frames)
+    t0 = time.perf_counter()
+    labs = list(F.temporal_pass([win]))
+    temporal = (time.perf_counter() - t0) / len(frames)
+    t0 = time.perf_counter()
+    for t, lab in enumerate(labs):
+        topology.cell_table(lab, frame=t)
+    table = (time.perf_counter() - t0) / len(frames)
+    out = {"segment_frame": seg, "drift_pair": max(seg_drift - seg, 0.0),
+           "temporal_pass": temporal, "cell_table": table}
+    stages = next(iter(manifest["stacks"].values()))["stages"]
+    for st in ("segment", "topology", "track", "sigma", "a_n", "cedh", "figures"):
+        if st in stages:
+            out[f"run:{st}"] = stages[st]["seconds"] / n_frames
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--size", type=int, default=1024)
+    ap.add_argument("--distinct", type=int, default=20,
+                    help="frames simulated (the movie plays them forward and back)")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--quick", action="store_true", help="60 frames of 512 x 512")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.frames, args.size = 60, 512
+    if args.frames < 20:
+        ap.error("use at least 20 frames")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="segtopo-long-") as tmp:
+        tmp = Path(tmp)
+        long_movie, short_movie = tmp / "long.tif", tmp / "short.tif"
+        first = make_movie(long_movie, frames=args.frames, size=args.size,
+                           distinct=args.distinct)
+        make_movie(short_movie, frames=args.frames // 10, size=args.size,
+                   distinct=args.distinct)
+        to_zarr(long_movie, tmp / "long.ome.zarr")
+        print(f"movie: {args.frames} frames of {args.size} x {args.size} "
+              f"({args.distinct} distinct), short: {args.frames // 10}", flush=True)
+        ref = cpu_ceiling()
+        load = os.getloadavg()[0]
+        print(f"reference: 2 processes / 1 on a CPU loop = {ref:.2f} x; load {load:.1f}",
+              flush=True)
+        results: dict = {}
+        for r in range(args.repeats):
+            for name, movie in (("long", long_movie), ("short", short_movie),
+                                ("long_zarr", tmp / "long.ome.zarr")):
+                for mode in (("1", "2", "dask") if name != "long_zarr" else ("2",)):
+                    out = tmp / f"out_{name}_{mode}_{r}"
+                    res = run(movie, out, mode)
+                    key = (name, mode)
+                    best = results.get(key)
+                    if best is None or res["seconds"] < best["seconds"]:
+                        results[key] = {**res, "out": out}
+                    else:
+                        best["peak_mib"] = max(best["peak_mib"], res["peak_mib"])
+                    print(f"  {name:<9} workers={mode:<4} {res['seconds']:7.1f} s  "
+                          f"peak {res['peak_mib']:7.0f} MiB", flush=True)
+        for name in ("long", "short"):
+            ref_files = files(results[(name, "1")]["out"])
+            for mode in ("1", "2", "dask"):
+                res = results[(name, mode)]
+                same = files(res["out"]) == ref_files
+                rows.append({"movie": name, "frames": args.frames if name == "long"
+                             else args.frames // 10, "size": args.size, "runner": mode,
+                             "seconds": round(res["seconds"], 2),
+                             "speedup": round(results[(name, "1")]["seconds"] / res["seconds"], 3),
+                             "peak_mib": round(res["peak_mib"], 1), "identical": same,
+                             "cpu_loop_reference": round(ref, 3), "load": round(load, 2)})
+        tif_tables = {k: v for k, v in files(results[("long", "1")]["out"]).items()
+                      if k.endswith(".csv")}
+        zarr_res = results[("long_zarr", "2")]
+        zarr_tables = {k: v for k, v in files(zarr_res["out"]).items() if k.endswith(".csv")}
+        rows.append({"movie": "long_zarr", "frames": args.frames, "size": args.size,
+                     "runner": "2", "seconds": round(zarr_res["seconds"], 2),
+                     "speedup": round(results[("long", "1")]["seconds"] / zarr_res["seconds"], 3),
+                     "peak_mib": round(zarr_res["peak_mib"], 1),
+                     "identical": tif_tables == zarr_tables,
+                     "cpu_loop_reference": round(ref, 3), "load": round(load, 2)})
+        man = json.loads((results[("long", "1")]["out"] / "manifest.json").read_text())
+        costs = stage_costs(first, man, args.frames)
+    table = pd.DataFrame(rows)
+    print(table.to_string(index=False))
+    mem = {m: table[(table.movie == "long") & (table.runner == m)].peak_mib.iloc[0]
+           / table[(table.movie == "short") & (table.runner == m)].peak_mib.iloc[0]
+           for m in ("1", "2", "dask")}
+    print("peak memory, long / short movie (10 x the frames): "
+          + ", ".join(f"{m}: {v:.2f} x" for m, v in mem.items()))
+    print("seconds per frame (one worker): "
+          + ", ".join(f"{k} {v:.3f}" for k, v in costs.items()))
+    RESULTS.mkdir(exist_ok=True)
+    suffix = "_quick" if args.quick else ""
+    write_csv(RESULTS / f"long_movie{suffix}.csv", table)
+    write_csv(RESULTS / f"long_movie_stages{suffix}.csv",
+              pd.DataFrame([{"stage": k, "seconds_per_frame": round(v, 4)}
+                            for k, v in costs.items()]))
+    ok = table["identical"].all()
+    print("all outputs identical" if ok else "OUTPUTS DIFFER")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

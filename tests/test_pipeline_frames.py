@@ -1,0 +1,136 @@
+"""One stack over several workers (frame-parallel): the same bytes as the serial run."""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+import tifffile
+
+import _pipeline_data as D
+from segtopo import pipeline
+from segtopo.cli import main
+from segtopo.pipeline import frames as F
+from segtopo.pipeline.plan import Stack
+from segtopo.pipeline.runners import _run_segment
+from segtopo.segment import segment_stack
+from test_segment_temporal import SHAPE, _movie, _same_cell
+
+
+@pytest.fixture(scope="module")
+def movie(tmp_path_factory):
+    """A scene of one 7-frame raw time-lapse (dividing, drifting tissue), no figures."""
+    folder = tmp_path_factory.mktemp("movie")
+    D.raw_timelapse(folder / "movie.tif", seed=7, n_frames=7)
+    scene = folder / "scene.toml"
+    scene.write_text('[scene]\nskip = ["figures"]\n[[inputs]]\npath = "movie.tif"\n'
+                     'frame_interval = 60.0\n[segment]\ncell_diameter = 16.0\n')
+    return scene
+
+
+@pytest.fixture(scope="module")
+def serial(movie, tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial") / "out"
+    assert main(["run", str(movie), "-o", str(out), "--workers", "1", "--quiet"]) == 0
+    return D.result_files(out)
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("forkserver")) as ex:
+        yield ex
+
+
+def test_windows_on_workers_give_segment_stack_labels_with_a_split(tmp_path, pool):
+    # a rounded cell divides at frame 2 and its daughter merges with a neighbour: the
+    # temporal pass splits it back; the frames after it have a split previous frame
+    images, up, nb, _ = _movie()
+    images = images + images[::-1] + images  # 9 frames, windows of 4: splits cross windows
+    path = tmp_path / "movie.tif"
+    tifffile.imwrite(path, np.stack(images), photometric="minisblack")
+    stack = Stack(name="movie", kind="raw", sources=(str(path),), n_frames=len(images),
+                  shape=SHAPE, axes="TYX")
+    expected = list(segment_stack(images, cell_diameter=20))
+    plain = list(segment_stack(images, cell_diameter=20, temporal=False))
+    assert _same_cell(plain[2], up, nb) and not _same_cell(expected[2], up, nb)
+    for i, p in enumerate((None, (pool.submit, 4))):
+        folder = tmp_path / f"out{i}"
+        assert _run_segment(stack, folder, {"cell_diameter": 20}, pool=p) == ["labels.tif"]
+        got = tifffile.imread(folder / "labels.tif")
+        assert [k for k in range(len(images)) if not np.array_equal(got[k], expected[k])] == []
+
+
+def test_two_local_workers_on_one_stack_give_the_serial_bytes(movie, serial, tmp_path,
+                                                               capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(movie), "-o", str(out), "--workers", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "how the work is split: the frames of the stack (7 frames) over 2 local" in text
+    assert "temporal pass" in text and "sequential" in text
+    files = D.result_files(out)
+    assert files.keys() == serial.keys()
+    assert [k for k in files if files[k] != serial[k]] == []
+    man = pipeline.run_batch(movie, out, workers=2, report=False)  # all from the cache
+    assert "frames of each stack in parallel" in man.manifest["scheduler"]
+
+
+def test_dask_local_cluster_on_one_stack_gives_the_serial_bytes(movie, serial, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=":0") as cluster:
+        res = pipeline.run_batch(movie, tmp_path / "out", scheduler=cluster.scheduler_address,
+                                 report=False)
+    assert res.exit_code == 0
+    assert "the frames of the stack over 2 workers" in res.manifest["scheduler"]
+    files = D.result_files(tmp_path / "out")
+    assert files.keys() == serial.keys()
+    assert [k for k in files if files[k] != serial[k]] == []
+
+
+class _CountingPool:
+    """A submit function recording how many tasks are pending at most."""
+
+    def __init__(self):
+        self.pending, self.most = 0, 0
+
+    def submit(self, fn, task):
+        pool = self
+        pool.pending += 1
+        pool.most = max(pool.most, pool.pending)
+
+        class Done:
+            def result(self):
+                pool.pending -= 1
+                return fn(task)
+
+            def cancel(self):
+                pool.pending -= 1
+
+        return Done()
+
+
+def test_ordered_keeps_order_and_a_bounded_number_of_tasks_in_flight():
+    counter = _CountingPool()
+    taken = []
+
+    def tasks():
+        for i in range(20):
+            taken.append(i)
+            yield i
+
+    out = []
+    for v in F.ordered(counter.submit, lambda x: -x, tasks(), in_flight=3):
+        out.append(v)
+        assert len(taken) - len(out) <= 3  # tasks are taken only when there is room
+    assert out == [-i for i in range(20)]
+    assert counter.most == 3
+
+
+def test_a_batch_of_many_stacks_is_split_by_stack(tmp_path):
+    scene = D.batch(tmp_path / "in", n_images=3, n_timelapses=0)
+    plan = pipeline.plan_batch(scene)
+    text = pipeline.describe_plan(plan, workers=2)
+    assert "3 stacks over 2 local workers, one stack per worker" in text
+    assert "everything in this process" in pipeline.describe_plan(plan, workers=1)
