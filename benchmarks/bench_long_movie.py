@@ -161,6 +161,25 @@ def stage_costs(frames, manifest: dict, n_frames: int) -> dict:
     return out
 
 
+def frame_costs(size: int, n: int = 6) -> dict:
+    """Seconds per frame of each per-frame stage at ``size`` x ``size``, in this process."""
+    from segtopo import track
+
+    tl = synthetic.proliferating_timelapse((size, size), n_frames=n, cell_diameter=20.0,
+                                           sigma_A=0.002, seed=1)
+    out = stage_costs(tl.images, {"stacks": {"x": {"stages": {}}}}, n)
+    from segtopo.pipeline import frames as F
+
+    labs = list(F.temporal_pass([F.segment_window({"frames": list(tl.images),
+                                                   "extras": [{}] * n, "options": {},
+                                                   "drift": False})]))
+    t0 = time.perf_counter()
+    track.track(labs)
+    out["track"] = (time.perf_counter() - t0) / n
+    out["cells_per_frame"] = float(np.mean([lab.max() for lab in labs]))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=200)
@@ -169,7 +188,19 @@ def main(argv=None) -> int:
                     help="frames simulated (the movie plays them forward and back)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="60 frames of 512 x 512")
+    ap.add_argument("--costs-only", type=int, default=None, metavar="SIZE",
+                    help="only the per-frame cost of each stage at SIZE x SIZE (6 frames)")
     args = ap.parse_args(argv)
+    if args.costs_only:
+        costs = frame_costs(args.costs_only)
+        print(f"seconds per frame at {args.costs_only} x {args.costs_only} (load "
+              f"{os.getloadavg()[0]:.1f}): "
+              + ", ".join(f"{k} {v:.3f}" for k, v in costs.items()))
+        RESULTS.mkdir(exist_ok=True)
+        write_csv(RESULTS / f"frame_costs_{args.costs_only}.csv",
+                  pd.DataFrame([{"stage": k, "seconds_per_frame": round(v, 4)}
+                                for k, v in costs.items()]))
+        return 0
     if args.quick:
         args.frames, args.size = 60, 512
     if args.frames < 20:

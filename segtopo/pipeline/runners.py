@@ -496,6 +496,20 @@ def _cpu_wait() -> float:
 _FRAME_PARALLEL = ("segment", "topology")
 """Stages whose frames are spread over the workers when a stack runs frame-parallel."""
 
+_BESIDE = {"topology": ("track",)}
+"""Frame-parallel runs: the cell tables (on the workers) are computed while this process
+tracks (both read only the labels); the stages that read the cell table wait for it."""
+
+
+def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
+    """The order to run a stack's stages in: as planned, or, frame-parallel, the stages
+    reading the cell table after tracking and its followers (so that tracking runs while the
+    workers build the cell table). Results do not depend on the order."""
+    if not frame_parallel or "track" not in stages:
+        return list(stages)
+    late = [s for s in stages if "topology" in STAGES[s].needs and s != "track"]
+    return [s for s in stages if s not in late] + late
+
 
 def _run_stack(job: dict, pool: tuple | None = None) -> dict:
     """Run (or take from the cache) every stage of one stack; never raises.
@@ -526,24 +540,44 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
                 out["inputs"][p] = hashes[aux]
         keys: dict[str, str] = {}
         stages = job["stages"]
-        for stage in stages:
-            params = job["params"].get(stage, {})
-            key = _key(stage, params, job["version"], [keys[u] for u in _upstream(stage, stages)],
-                       _stage_context(stage, stack, hashes))
-            rec = _valid_record(folder, stage, key)
-            if rec is not None:
-                out["stages"][stage] = {"cached": True, "seconds": 0.0,
-                                        "computed_seconds": rec.get("seconds"), "key": key}
-            else:
-                _drop_record(folder, stage)
-                t0 = time.perf_counter()
-                extra = {"pool": pool} if pool is not None and stage in _FRAME_PARALLEL else {}
-                outputs = _RUNNERS[stage](stack, folder, dict(params), **extra)
-                dt = time.perf_counter() - t0
-                _write_record(folder, stage, key, outputs, dt)
-                out["stages"][stage] = {"cached": False, "seconds": round(dt, 4),
-                                        "computed_seconds": round(dt, 4), "key": key}
-            keys[stage] = key
+        background: dict = {}  # stage -> future of a stage running beside the next ones
+
+        def compute(stage, key, params):
+            t0 = time.perf_counter()
+            extra = {"pool": pool} if pool is not None and stage in _FRAME_PARALLEL else {}
+            outputs = _RUNNERS[stage](stack, folder, dict(params), **extra)
+            dt = time.perf_counter() - t0
+            _write_record(folder, stage, key, outputs, dt)
+            out["stages"][stage] = {"cached": False, "seconds": round(dt, 4),
+                                    "computed_seconds": round(dt, 4), "key": key}
+
+        with contextlib.ExitStack() as threads:
+            for stage in _stage_order(stages, pool is not None):
+                params = job["params"].get(stage, {})
+                ups = _upstream(stage, stages)
+                key = _key(stage, params, job["version"], [keys[u] for u in ups],
+                           _stage_context(stage, stack, hashes))
+                for u in ups:  # a stage waits for the stages it reads that run beside it
+                    if u in background:
+                        background.pop(u).result()
+                rec = _valid_record(folder, stage, key)
+                if rec is not None:
+                    out["stages"][stage] = {"cached": True, "seconds": 0.0,
+                                            "computed_seconds": rec.get("seconds"), "key": key}
+                else:
+                    _drop_record(folder, stage)
+                    if pool is not None and stage in _BESIDE and any(
+                            s in stages for s in _BESIDE[stage]):
+                        from concurrent.futures import ThreadPoolExecutor
+
+                        ex = threads.enter_context(ThreadPoolExecutor(1))
+                        background[stage] = ex.submit(compute, stage, key, params)
+                    else:
+                        compute(stage, key, params)
+                keys[stage] = key
+            for fut in background.values():
+                fut.result()
+        out["stages"] = {st: out["stages"][st] for st in stages}
         out["keys"] = keys
     except Exception as exc:  # one failing stack never stops the batch
         msg = " ".join(str(exc).split()) or type(exc).__name__
