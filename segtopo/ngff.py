@@ -169,20 +169,24 @@ class _Image:
         value = float(scale[i]) * factor if factor else None
         return value if value and value > 0 else None
 
-    def blocks(self) -> Iterator[np.ndarray]:
-        """Blocks of whole frames (along T), one chunk of time points each."""
+    def blocks(self, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
+        """Blocks of whole frames ``start`` .. ``stop - 1`` (along T), a chunk at a time."""
         if self.axes[0] != "T":
             yield self.array[...][None]
             return
+        stop = self.n_frames if stop is None else min(stop, self.n_frames)
         chunks = getattr(self.array, "chunks", None) or (1,)
         step = max(1, int(chunks[0]))
-        for t0 in range(0, self.n_frames, step):
+        t = start
+        while t < stop:
+            t1 = min((t // step + 1) * step, stop)  # to the end of t's chunk
             try:
-                yield np.asarray(self.array[t0:t0 + step])
+                yield np.asarray(self.array[t:t1])
             except Exception as exc:
-                raise InputError(f"{self.path}: frames {t0}-{t0 + step - 1} cannot be read "
+                raise InputError(f"{self.path}: frames {t}-{t1 - 1} cannot be read "
                                  f"({type(exc).__name__}: {exc}); the store may be incomplete: "
                                  "re-export it") from None
+            t = t1
 
 
 def image_info(path, *, axes: str | None = None):
@@ -209,8 +213,8 @@ def image_info(path, *, axes: str | None = None):
                      img.pixel_size, img.frame_interval)
 
 
-def iter_frames(path, *, axes: str | None = None, projection: str = "max",
-                channel: int = 0) -> Iterator[np.ndarray]:
+def iter_frames(path, *, axes: str | None = None, projection: str = "max", channel: int = 0,
+                start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
     """Yield the 2D (Y, X) frames of an OME-Zarr image one at a time.
 
     Parameters
@@ -219,6 +223,9 @@ def iter_frames(path, *, axes: str | None = None, projection: str = "max",
         The store (folder).
     axes, projection, channel
         As in :func:`segtopo.io.iter_frames`.
+    start, stop : int
+        Only frames ``start`` .. ``stop - 1`` (read from their chunks alone): a worker
+        reads its own window of a movie.
 
     Yields
     ------
@@ -230,7 +237,7 @@ def iter_frames(path, *, axes: str | None = None, projection: str = "max",
     check_choice(projection, _PROJECTIONS, name="projection")
     img = _Image(path, axes=axes)
     inner = img.axes[1:] if img.axes[0] == "T" else img.axes
-    for block in img.blocks():
+    for block in img.blocks(start, stop):
         for plane in block:
             yield _reduce_plane(plane, inner, projection=projection, channel=channel,
                                 path=img.path)

@@ -160,3 +160,17 @@ def test_axes_override_and_bad_axes_override(movies):
 def test_tiff_frames_are_not_read_by_ngff():
     assert not ngff.is_zarr("movie.tif") and ngff.is_zarr("movie.ome.zarr")
     assert io.IMAGE_SUFFIXES  # TIFF inputs keep their own streamed reader
+
+
+def test_a_window_of_frames_is_read_from_its_chunks_alone(tmp_path):
+    rng = np.random.default_rng(1)
+    data = rng.integers(0, 255, (7, 12, 16), dtype=np.uint8)
+    g = zarr.open_group(str(tmp_path / "m.ome.zarr"), mode="w")
+    arr = g.create_array("0", shape=data.shape, chunks=(3, 12, 16), dtype=data.dtype)
+    arr[:] = data
+    g.attrs["multiscales"] = [{"version": "0.4", "axes": ["t", "y", "x"],
+                               "datasets": [{"path": "0"}]}]
+    for a, b in ((0, 7), (2, 5), (4, 9), (6, 7)):
+        got = list(ngff.iter_frames(tmp_path / "m.ome.zarr", start=a, stop=b))
+        assert len(got) == min(b, 7) - a
+        assert all(np.array_equal(f, data[a + i]) for i, f in enumerate(got))

@@ -84,7 +84,8 @@ def segment_window(task: dict) -> list[tuple]:
     Parameters
     ----------
     task : dict
-        ``frames`` (list of 2D arrays), ``extras`` (per frame: dict of its ``correction``
+        ``frames`` (list of 2D arrays; or ``read``, the keyword arguments of
+        :func:`segtopo.ngff.iter_frames` for the window's frames of a store), ``extras`` (per frame: dict of its ``correction``
         and ``mask``, when the stack has them), ``options`` (keyword arguments of
         ``segment``), ``drift`` (also compute the drift between consecutive frames).
 
@@ -95,10 +96,14 @@ def segment_window(task: dict) -> list[tuple]:
     """
     from segtopo import segment as S
 
+    frames = task.get("frames")
+    if frames is None:  # the worker reads its frames itself (an OME-Zarr store)
+        from segtopo import ngff
+
+        frames = list(ngff.iter_frames(**task["read"]))
     per_frame = {key: [e.get(key) for e in task["extras"]] for key in ("correction", "mask")
                  if any(key in e for e in task["extras"])}
-    return list(S.segment_frames(task["frames"], drift=task["drift"], **task["options"],
-                                 **per_frame))
+    return list(S.segment_frames(frames, drift=task["drift"], **task["options"], **per_frame))
 
 
 def temporal_pass(windows: Iterable[list[tuple]], *, temporal: bool = True) -> Iterator:

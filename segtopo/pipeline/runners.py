@@ -172,8 +172,19 @@ def _read_frame(folder: Path, k: int) -> np.ndarray:
 
 def _segment_tasks(stack: Stack, kw: dict, *, window: int, drift: bool) -> Iterator[dict]:
     """The frames of a raw stack (with per-frame corrections and masks), window by window."""
+    from segtopo import ngff
+
     corr = _aux_frames(stack.correction, stack.n_frames)
     mask = _aux_frames(stack.mask, stack.n_frames)
+    if len(stack.sources) == 1 and ngff.is_zarr(stack.sources[0]) and corr is None \
+            and mask is None:  # the workers read their own frames from the store
+        read = {"path": stack.sources[0], "axes": stack.axes, "projection": stack.projection,
+                "channel": stack.channel}
+        for a in range(0, stack.n_frames, window):
+            b = min(a + window, stack.n_frames)
+            yield {"read": {**read, "start": a, "stop": b}, "extras": [{}] * (b - a),
+                   "options": kw, "drift": drift}
+        return
     frames, extras = [], []
     for frame, c, m in zip(_iter_raw_frames(stack), _per_frame(corr, stack.n_frames),
                            _per_frame(mask, stack.n_frames), strict=False):
