@@ -24,9 +24,10 @@ the long movie stored as OME-Zarr (``--workers 2``). Printed and written to
   pure-Python CPU loop (bench_workers.py), i.e. the most two workers can gain on this
   machine right now, and the load average;
 * per-frame cost of each stage (one worker): segmentation of one frame, the drift between
-  two frames, the sequential temporal pass, a cell table (measured in this process on the
-  first frames), and tracking, sigma_n, T1 rates, CEDH, figures from the one-worker run's
-  manifest.
+  two frames, the temporal pass as the serial run does it (drift included) and what is left
+  of it when the workers give the drift, a cell table (measured in this process on the first
+  frames), and each stage of the one-worker run (its manifest: ``run:<stage>``).
+  ``--costs-only SIZE`` measures the first ones, and tracking, on 6 frames of SIZE x SIZE.
 """
 
 from __future__ import annotations
@@ -137,23 +138,26 @@ def stage_costs(frames, manifest: dict, n_frames: int) -> dict:
     from segtopo import topology
     from segtopo.pipeline import frames as F
 
+    from segtopo._drift import estimate_drift
+
     t0 = time.perf_counter()
     win = F.segment_window({"frames": list(frames), "extras": [{}] * len(frames),
-                            "options": {}, "drift": True})
-    seg_drift = (time.perf_counter() - t0) / len(frames)
-    t0 = time.perf_counter()
-    F.segment_window({"frames": list(frames), "extras": [{}] * len(frames), "options": {},
-                      "drift": False})
+                            "options": {}, "drift": False})
     seg = (time.perf_counter() - t0) / len(frames)
     t0 = time.perf_counter()
-    labs = list(F.temporal_pass([win]))
+    for (a, *_), (b, *_) in zip(win[:-1], win[1:], strict=True):
+        estimate_drift(a, b)
+    drift = (time.perf_counter() - t0) / max(len(win) - 1, 1)
+    t0 = time.perf_counter()
+    labs = list(F.temporal_pass([win]))  # without drifts given: the serial pass, drift included
     temporal = (time.perf_counter() - t0) / len(frames)
     t0 = time.perf_counter()
     for t, lab in enumerate(labs):
         topology.cell_table(lab, frame=t)
     table = (time.perf_counter() - t0) / len(frames)
-    out = {"segment_frame": seg, "drift_pair": max(seg_drift - seg, 0.0),
-           "temporal_pass": temporal, "cell_table": table}
+    out = {"segment_frame": seg, "drift_pair": drift, "temporal_pass_serial": temporal,
+           "temporal_pass_given_drift": max(temporal - drift * (len(frames) - 1) / len(frames),
+                                            0.0), "cell_table": table}
     stages = next(iter(manifest["stacks"].values()))["stages"]
     for st in ("segment", "topology", "track", "sigma", "a_n", "cedh", "figures"):
         if st in stages:
