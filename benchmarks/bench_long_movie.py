@@ -136,9 +136,8 @@ def run(movie: Path, out: Path, mode: str) -> dict:
 def stage_costs(frames, manifest: dict, n_frames: int) -> dict:
     """Seconds per frame of each stage (see the module docstring)."""
     from segtopo import topology
-    from segtopo.pipeline import frames as F
-
     from segtopo._drift import estimate_drift
+    from segtopo.pipeline import frames as F
 
     t0 = time.perf_counter()
     win = F.segment_window({"frames": list(frames), "extras": [{}] * len(frames),

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 
+import _pipeline_data as D
 import numpy as np
 import pytest
 import tifffile
 
-import _pipeline_data as D
 from segtopo import io, ngff
 from segtopo._validate import InputError
 from segtopo.cli import main

@@ -5,18 +5,18 @@ from __future__ import annotations
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
+import _pipeline_data as D
 import numpy as np
 import pytest
 import tifffile
+from test_segment_temporal import SHAPE, _movie, _same_cell
 
-import _pipeline_data as D
 from segtopo import pipeline
 from segtopo.cli import main
 from segtopo.pipeline import frames as F
 from segtopo.pipeline.plan import Stack
 from segtopo.pipeline.runners import _run_segment
 from segtopo.segment import segment_stack
-from test_segment_temporal import SHAPE, _movie, _same_cell
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +43,8 @@ def pool():
         yield ex
 
 
-def test_windows_on_workers_give_segment_stack_labels_with_a_split(tmp_path, pool):
+def test_windows_on_workers_give_segment_stack_labels_with_a_split(tmp_path, pool,
+                                                                  monkeypatch):
     # a rounded cell divides at frame 2 and its daughter merges with a neighbour: the
     # temporal pass splits it back; the frames after it have a split previous frame
     images, up, nb, _ = _movie()
@@ -55,7 +56,8 @@ def test_windows_on_workers_give_segment_stack_labels_with_a_split(tmp_path, poo
     expected = list(segment_stack(images, cell_diameter=20))
     plain = list(segment_stack(images, cell_diameter=20, temporal=False))
     assert _same_cell(plain[2], up, nb) and not _same_cell(expected[2], up, nb)
-    for i, p in enumerate((None, (pool.submit, 4))):
+    monkeypatch.setattr(F, "CLUSTER_WINDOW", 3)  # overlapping windows of 3 (+1) frames
+    for i, p in enumerate((None, (pool.submit, 4), (pool.submit, 4, True))):
         folder = tmp_path / f"out{i}"
         assert _run_segment(stack, folder, {"cell_diameter": 20}, pool=p) == ["labels.tif"]
         got = tifffile.imread(folder / "labels.tif")
@@ -76,8 +78,10 @@ def test_two_local_workers_on_one_stack_give_the_serial_bytes(movie, serial, tmp
     assert "frames of each stack in parallel" in man.manifest["scheduler"]
 
 
-def test_dask_local_cluster_on_one_stack_gives_the_serial_bytes(movie, serial, tmp_path):
+def test_dask_local_cluster_on_one_stack_gives_the_serial_bytes(movie, serial, tmp_path,
+                                                                monkeypatch):
     distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(F, "CLUSTER_WINDOW", 3)  # 7 frames: windows overlapping by a frame
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=":0") as cluster:
         res = pipeline.run_batch(movie, tmp_path / "out", scheduler=cluster.scheduler_address,

@@ -217,7 +217,9 @@ def _execute(jobs: list[dict], *, workers: int, scheduler: str | None,
                     return client.submit(fn, task, pure=False)
 
                 for job in jobs:
-                    on_result(_run_stack(job, pool=(submit, IN_FLIGHT * n)))
+                    # on a cluster, windows overlap by a frame: the workers compute every
+                    # drift, the main process none (it would be the sequential bottleneck)
+                    on_result(_run_stack(job, pool=(submit, IN_FLIGHT * n, True)))
                 return (f"dask.distributed scheduler {scheduler} (the frames of the stack over "
                         f"{n} workers)")
             futures = client.map(_run_stack, jobs, pure=False)

@@ -11,9 +11,11 @@ the level of stacks. Its frame-wise work is spread instead:
   carries a state from frame to frame that no window can rebuild from its own frames (a
   cell's "seen growing" history reaches back arbitrarily far), so it runs **sequentially**
   in the main process, frame by frame in time order, using the drifts of the window when
-  its previous frame is the one the window saw (not split) and computing the drift itself
-  otherwise (at the first frame of every window, and after a split). The labels are the
-  serial run's, byte for byte: the same functions on the same arrays.
+  its previous frame was not split and computing the drift itself otherwise (after a split,
+  and at the first frame of every window; on a dask cluster, windows of
+  :data:`CLUSTER_WINDOW` frames overlap by one frame instead, segmented twice, so that the
+  workers compute that drift too). The labels are the serial run's, byte for byte: the same
+  functions on the same arrays.
 * **topology**: cell tables of chunks of frames, read by the workers from ``labels.tif``
   (or ``labels.ome.zarr``), concatenated in frame order.
 * tracking, sigma_n, a_n, CEDH and figures run in the main process, sequentially (they
@@ -32,6 +34,10 @@ import numpy as np
 
 WINDOW = 4
 """Frames per segmentation task (one drift is computed by the main process per window)."""
+
+CLUSTER_WINDOW = 16
+"""Frames per segmentation task on a dask cluster, where windows overlap by one frame
+(segmented twice, 1/16 more work on the workers) so that the main process computes no drift."""
 
 TABLE_CHUNK = 8
 """Frames per cell-table task."""
@@ -85,9 +91,11 @@ def segment_window(task: dict) -> list[tuple]:
     ----------
     task : dict
         ``frames`` (list of 2D arrays; or ``read``, the keyword arguments of
-        :func:`segtopo.ngff.iter_frames` for the window's frames of a store), ``extras`` (per frame: dict of its ``correction``
-        and ``mask``, when the stack has them), ``options`` (keyword arguments of
-        ``segment``), ``drift`` (also compute the drift between consecutive frames).
+        :func:`segtopo.ngff.iter_frames` for the window's frames of a store), ``extras``
+        (per frame: dict of its ``correction`` and ``mask``, when the stack has them),
+        ``options`` (keyword arguments of
+        ``segment``), ``drift`` (also compute the drift between consecutive frames),
+        ``lead`` (the first frame is the previous window's last: dropped from the result).
 
     Returns
     -------
@@ -103,7 +111,11 @@ def segment_window(task: dict) -> list[tuple]:
         frames = list(ngff.iter_frames(**task["read"]))
     per_frame = {key: [e.get(key) for e in task["extras"]] for key in ("correction", "mask")
                  if any(key in e for e in task["extras"])}
-    return list(S.segment_frames(frames, drift=task["drift"], **task["options"], **per_frame))
+    out = list(S.segment_frames(frames, drift=task["drift"], **task["options"], **per_frame))
+    # a leading frame (the previous window's last) was segmented only for the drift onto
+    # this window's first frame; its labels equal the previous window's (same function,
+    # same frame), so the temporal pass may use that drift
+    return out[1:] if task.get("lead") else out
 
 
 def temporal_pass(windows: Iterable[list[tuple]], *, temporal: bool = True) -> Iterator:

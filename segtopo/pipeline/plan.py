@@ -352,9 +352,11 @@ def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None
     lines = [f"how the work is split: the frames of {'each' if n > 1 else 'the'} stack "
              f"({frames} frames) over {where}:"]
     if any(plan.stages[s.name][0] == "segment" for s in plan.stacks):
-        lines.append(f"  segment   in windows of {F.WINDOW} frames on the workers (with the "
-                     "drift between their frames); the temporal pass (mitotic daughters) here, "
-                     "in frame order (sequential: its state reaches back over all frames)")
+        win = (f"windows of {F.CLUSTER_WINDOW} frames overlapping by one" if scheduler
+               else f"windows of {F.WINDOW} frames")
+        lines.append(f"  segment   in {win} on the workers (with the drift between their "
+                     "frames); the temporal pass (mitotic daughters) here, in frame order "
+                     "(sequential: its state reaches back over all frames)")
     lines.append(f"  topology  cell tables in chunks of {F.TABLE_CHUNK} frames on the workers, "
                  "written here in frame order")
     rest = [st for st in ("cedh", "track", "sigma", "a_n", "figures")

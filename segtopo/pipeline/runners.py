@@ -170,8 +170,14 @@ def _read_frame(folder: Path, k: int) -> np.ndarray:
     return next(_label_pages(path, k, k + 1))
 
 
-def _segment_tasks(stack: Stack, kw: dict, *, window: int, drift: bool) -> Iterator[dict]:
-    """The frames of a raw stack (with per-frame corrections and masks), window by window."""
+def _segment_tasks(stack: Stack, kw: dict, *, window: int, drift: bool,
+                   overlap: bool = False) -> Iterator[dict]:
+    """The frames of a raw stack (with per-frame corrections and masks), window by window.
+
+    With ``overlap``, every window but the first also carries the frame before it
+    (``lead``): the worker segments it again, only for the drift onto the window's first
+    frame, so that the main process computes no drift at all.
+    """
     from segtopo import ngff
 
     corr = _aux_frames(stack.correction, stack.n_frames)
@@ -182,10 +188,13 @@ def _segment_tasks(stack: Stack, kw: dict, *, window: int, drift: bool) -> Itera
                 "channel": stack.channel}
         for a in range(0, stack.n_frames, window):
             b = min(a + window, stack.n_frames)
-            yield {"read": {**read, "start": a, "stop": b}, "extras": [{}] * (b - a),
-                   "options": kw, "drift": drift}
+            lead = overlap and a > 0
+            yield {"read": {**read, "start": a - lead, "stop": b},
+                   "extras": [{}] * (b - a + lead), "options": kw, "drift": drift,
+                   "lead": lead}
         return
     frames, extras = [], []
+    lead = False  # frames[0] is the previous window's last frame (overlap)
     for frame, c, m in zip(_iter_raw_frames(stack), _per_frame(corr, stack.n_frames),
                            _per_frame(mask, stack.n_frames), strict=False):
         extra = {}
@@ -195,11 +204,14 @@ def _segment_tasks(stack: Stack, kw: dict, *, window: int, drift: bool) -> Itera
             extra["mask"] = np.asarray(m) != 0
         frames.append(frame)
         extras.append(extra)
-        if len(frames) == window:
-            yield {"frames": frames, "extras": extras, "options": kw, "drift": drift}
-            frames, extras = [], []
-    if frames:
-        yield {"frames": frames, "extras": extras, "options": kw, "drift": drift}
+        if len(frames) == window + lead:
+            yield {"frames": frames, "extras": extras, "options": kw, "drift": drift,
+                   "lead": lead}
+            frames, extras, lead = ([frames[-1]], [extras[-1]], True) if overlap \
+                else ([], [], False)
+    if len(frames) > lead:
+        yield {"frames": frames, "extras": extras, "options": kw, "drift": drift,
+               "lead": lead}
 
 
 def _labels_output(stack: Stack, folder: Path, kw: dict) -> Path:
@@ -215,14 +227,15 @@ def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
     from segtopo.pipeline import frames as F
 
     out = _labels_output(stack, folder, kw)
-    submit, in_flight = (None, 1) if pool is None else pool
+    submit, in_flight, overlap = (None, 1, False) if pool is None else (*pool, False)[:3]
 
     def frames():
         # a time-lapse is segmented as one (streamed): daughters of rounded, dividing cells
         # that a frame merges with a neighbour are split back (segment_stack, temporal=True).
         # Windows of frames are segmented on the workers (with the drift between their
         # frames); the temporal pass runs here, in order (segtopo.pipeline.frames).
-        tasks = _segment_tasks(stack, kw, window=F.WINDOW, drift=submit is not None)
+        tasks = _segment_tasks(stack, kw, window=F.CLUSTER_WINDOW if overlap else F.WINDOW,
+                               drift=submit is not None, overlap=overlap)
         windows = F.ordered(submit, F.segment_window, tasks, in_flight=in_flight)
         yield from F.temporal_pass(windows)
 
@@ -249,7 +262,7 @@ def _run_labels(stack: Stack, folder: Path, kw: dict) -> list[str]:
 def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
     from segtopo.pipeline import frames as F
 
-    submit, in_flight = (None, 1) if pool is None else pool
+    submit, in_flight = (None, 1) if pool is None else pool[:2]
     mask = _aux_frames(stack.mask, stack.n_frames)
     masks = _per_frame(mask, stack.n_frames)
     labels = os.fspath(_labels_path(folder))
@@ -513,9 +526,11 @@ tracks (both read only the labels); the stages that read the cell table wait for
 
 
 def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
-    """The order to run a stack's stages in: as planned, or, frame-parallel, the stages
-    reading the cell table after tracking and its followers (so that tracking runs while the
-    workers build the cell table). Results do not depend on the order."""
+    """The order to run a stack's stages in (results do not depend on it).
+
+    As planned; or, frame-parallel, the stages reading the cell table after tracking and its
+    followers, so that tracking runs while the workers build the cell table.
+    """
     if not frame_parallel or "track" not in stages:
         return list(stages)
     late = [s for s in stages if "topology" in STAGES[s].needs and s != "track"]
@@ -570,7 +585,9 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
                            _stage_context(stage, stack, hashes))
                 for u in ups:  # a stage waits for the stages it reads that run beside it
                     if u in background:
+                        stage, waiting = u, stage  # an error there is that stage's
                         background.pop(u).result()
+                        stage = waiting
                 rec = _valid_record(folder, stage, key)
                 if rec is not None:
                     out["stages"][stage] = {"cached": True, "seconds": 0.0,
@@ -586,7 +603,8 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
                     else:
                         compute(stage, key, params)
                 keys[stage] = key
-            for fut in background.values():
+            for name, fut in background.items():
+                stage = name  # an error there is that stage's
                 fut.result()
         out["stages"] = {st: out["stages"][st] for st in stages}
         out["keys"] = keys

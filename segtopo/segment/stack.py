@@ -180,9 +180,10 @@ def temporal_pass(segmented: Iterable[tuple], *, temporal: bool = True) -> Itera
     -----
     The temporal layer carries a state from frame to frame (the previous labels, the cells
     seen growing, the cells in mitosis) that reaches back over the whole movie, so it runs
-    once, in order. A drift given with a frame is used when it is the drift this pass needs:
-    the previous frame's labels are the very array the drift was computed from (the previous
-    frame was not split); otherwise it is estimated again here, as :func:`segment_stack` does.
+    once, in order. A drift given with a frame (from the previous frame's labels as
+    :func:`segment_frames` gave them) is used when it is the drift this pass needs: the
+    previous frame was not split (the pass kept the very array it was given); otherwise it
+    is estimated again here, as :func:`segment_stack` does.
     """
     mitosis = _HintedTracker() if temporal else None
     for lab, ridge, shift, fixed in segmented:
