@@ -5,6 +5,10 @@ Run it before a refactor and keep the table, run it again after and compare::
     python benchmarks/hash_outputs.py -o before.json
     python benchmarks/hash_outputs.py -o after.json --compare before.json
 
+``benchmarks/results/house_split_hashes.json`` holds the 317 hashes of the code before the
+house split (issue #11), which the split reproduced; the hashes depend on the numpy, scipy,
+scikit-image and OpenCV builds, so record your own reference before a refactor.
+
 It hashes (every entry is one sha256):
 
 * ``segment``: labels of ``segment`` on the sample images (the correction example with and
