@@ -45,7 +45,10 @@ dask.distributed scheduler (``scheduler="tcp://host:8786"``; the workers must se
 file system). Results do not depend on the scheduler or the number of workers: every
 stack is computed by the same code in one process, pooled tables are assembled in the
 main process from the files in sorted stack order, and no table holds a timestamp.
-Stacks are streamed frame by frame: a worker holds a few frames at a time.
+Stacks are streamed frame by frame: a worker holds a few frames at a time. A batch with
+fewer stacks than local workers (one long movie), or one stack on a dask cluster, spreads
+the frames of each stack over the workers instead (:mod:`segtopo.pipeline.frames`), with
+the same bytes.
 
 Modules (one per part of a run):
 
@@ -54,6 +57,7 @@ Modules (one per part of a run):
 - :mod:`segtopo.pipeline.plan`: the stacks of a scene and the stages each needs;
 - :mod:`segtopo.pipeline.cache`: content keys and cache records;
 - :mod:`segtopo.pipeline.runners`: the per-stack stage runners (in worker processes);
+- :mod:`segtopo.pipeline.frames`: frame-parallel work on one stack (windows, ordered results);
 - :mod:`segtopo.pipeline.summary`: batch-level stages (pooled tables, models, simulations);
 - :mod:`segtopo.pipeline.batch`: executing a batch (workers, lock, progress, ``run_batch``).
 """
