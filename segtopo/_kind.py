@@ -178,7 +178,11 @@ def classify(frame) -> KindGuess:
 def _first_frame(source, axes):
     from segtopo import io
 
+    from segtopo import ngff
+
     path = Path(source)
+    if ngff.is_zarr(path):  # an OME-Zarr store: its first frame, read lazily
+        return next(ngff.iter_frames(path, axes=axes, stop=1)), None
     if path.is_dir():
         names = io.find_tissue_analyzer(path)
         if names:

@@ -120,6 +120,46 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
         raise InputError(f"temporal must be True or False, got {temporal!r}")
     if not isinstance(carry_correction, bool | np.bool_):
         raise InputError(f"carry_correction must be True or False, got {carry_correction!r}")
+    yield from temporal_pass(segment_frames(frames, drift=bool(temporal),
+                                            carry_correction=carry_correction, **kwargs),
+                             temporal=temporal)
+
+
+def segment_frames(frames: Iterable, *, drift: bool = False, carry_correction: bool = True,
+                   previous: np.ndarray | None = None, **kwargs) -> Iterator[tuple]:
+    """The per-frame part of :func:`segment_stack`: every frame segmented on its own.
+
+    :func:`segment_stack` is ``temporal_pass(segment_frames(frames, drift=temporal,
+    **kwargs))``. The frames of a stack can be cut into windows, each given to this function
+    on another worker (with the raw frame before the window as ``previous``), and the
+    windows' results fed in time order to :func:`temporal_pass`: the labels are those of
+    :func:`segment_stack`, byte for byte (``segtopo.pipeline.frames``), as long as no
+    correction is carried across a window's start (per-frame correction stacks run as one
+    window).
+
+    Parameters
+    ----------
+    frames : iterable of (M, N) ndarray
+    drift : bool
+        Also measure the drift of the tissue from each frame to the next (phase correlation
+        of the raw frames), which the temporal pass needs.
+    carry_correction : bool
+        As in :func:`segment_stack`.
+    previous : (M, N) ndarray, optional
+        The raw frame before the first one (for the drift onto the first frame).
+    **kwargs
+        As in :func:`segment_stack`.
+
+    Yields
+    ------
+    (labels, ridge, drift, fixed)
+        Per frame: its labels (as :func:`segment` gives them), the ridge data of its
+        segmentation, the drift (dy, dx) from the previous frame (None for the first one
+        without ``previous``, or without ``drift``) and whether the frame is authoritative
+        (user seeds, or a correction mask with marks: never split).
+    """
+    if not isinstance(carry_correction, bool | np.bool_):
+        raise InputError(f"carry_correction must be True or False, got {carry_correction!r}")
     per_frame = {}
     for key in ("correction", "seeds", "mask"):
         val = kwargs.get(key)
@@ -131,8 +171,8 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
     for key in kwargs:
         if key not in options:
             raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")
-    mitosis = _MitosisTracker() if temporal else None
-    carried, shift, prev_frame = None, (0, 0), None  # marks carried forward, their offset
+    carried, shift = None, (0, 0)  # marks carried forward, their offset
+    prev_frame = None if previous is None else np.asarray(previous)
     for i, frame in enumerate(frames):
         extra = {}
         for key, it in per_frame.items():
@@ -155,7 +195,7 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
             kwargs.get("correction") is not None and np.any(kwargs["correction"]))
         step = None  # drift of the tissue since the previous frame (raw frames)
         if prev_frame is not None and prev_frame.shape == frame.shape and (
-                mitosis is not None or carried is not None):
+                drift or carried is not None):
             step = _frame_shift(prev_frame, frame)
         if carry_correction and "correction" in per_frame:
             if np.any(own):
@@ -166,6 +206,32 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
         prev_frame = frame
         user = {**kwargs, **extra}
         lab, ridge = _segment_image(frame, **{**options, **user})
-        if mitosis is not None:
-            lab = mitosis.step(lab, ridge, split=not fixed, shift=step)
-        yield lab
+        yield lab, ridge, step if drift else None, fixed
+
+
+def temporal_pass(segmented: Iterable[tuple], *, temporal: bool = True) -> Iterator[np.ndarray]:
+    """The sequential part of :func:`segment_stack`: the temporal layer, in time order.
+
+    Parameters
+    ----------
+    segmented : iterable of (labels, ridge, drift, fixed)
+        What :func:`segment_frames` yields, for every frame of the stack in time order
+        (possibly from several calls, one per window of frames).
+    temporal : bool
+        False yields the labels as they are.
+
+    Yields
+    ------
+    labels : (M, N) ndarray of int32
+
+    Notes
+    -----
+    The temporal layer carries a state from frame to frame (the previous labels, the cells
+    seen growing, the cells in mitosis) that reaches back over the whole movie, so it runs
+    once, in order. It is cheap: the costly pairwise part, the drift between raw frames, is
+    measured by :func:`segment_frames` (on the workers).
+    """
+    mitosis = _MitosisTracker() if temporal else None
+    for lab, ridge, shift, fixed in segmented:
+        yield lab if mitosis is None else mitosis.step(lab, ridge, split=not fixed,
+                                                       shift=shift)
