@@ -116,9 +116,17 @@ def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: in
         return
     full = (n_frames, *shape) if n_frames > 1 else tuple(shape)
     axes = "TYX" if n_frames > 1 else "YX"
+    meta = {"axes": axes}  # an OME-TIFF: compressed, with the pixel size and frame interval
+    px = stack.pixel_size if stack else None
+    dt = stack.frame_interval if stack else None
+    if px:
+        meta.update(PhysicalSizeX=float(px), PhysicalSizeXUnit="µm",
+                    PhysicalSizeY=float(px), PhysicalSizeYUnit="µm")
+    if dt and n_frames > 1:
+        meta.update(TimeIncrement=float(dt), TimeIncrementUnit="s")
     with atomic_path(path) as tmp:
         tifffile.imwrite(tmp, pages(), shape=full, dtype=dtype, compression="zlib",
-                         photometric="minisblack", metadata={"axes": axes})
+                         photometric="minisblack", ome=True, metadata=meta)
 
 
 def _labels_path(folder: Path) -> Path:
