@@ -464,7 +464,10 @@ def _label_tiff_options(ndim: int, dtype, pixel_size, frame_interval) -> dict:
         if frame_interval and ndim == 3:
             meta["finterval"] = float(frame_interval)
         return kw
-    meta = {"axes": axes}
+    import uuid  # tifffile draws a random UUID otherwise: same labels, same bytes
+
+    key = f"segtopo labels {ndim} {np.dtype(dtype)} {pixel_size} {frame_interval}"
+    meta = {"axes": axes, "UUID": f"urn:uuid:{uuid.uuid5(uuid.NAMESPACE_URL, key)}"}
     if pixel_size:
         meta.update(PhysicalSizeX=float(pixel_size), PhysicalSizeXUnit="µm",
                     PhysicalSizeY=float(pixel_size), PhysicalSizeYUnit="µm")

@@ -116,7 +116,12 @@ def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: in
         return
     full = (n_frames, *shape) if n_frames > 1 else tuple(shape)
     axes = "TYX" if n_frames > 1 else "YX"
-    meta = {"axes": axes}  # an OME-TIFF: compressed, with the pixel size and frame interval
+    # an OME-TIFF: compressed, with the pixel size and frame interval; its UUID is derived
+    # from the stack (tifffile draws a random one otherwise: same inputs, same bytes)
+    import uuid
+
+    key = f"segtopo labels {stack.name if stack else path.name} {full} {np.dtype(dtype)}"
+    meta = {"axes": axes, "UUID": f"urn:uuid:{uuid.uuid5(uuid.NAMESPACE_URL, key)}"}
     px = stack.pixel_size if stack else None
     dt = stack.frame_interval if stack else None
     if px:
