@@ -292,6 +292,50 @@ def _figure_share(manifest: dict) -> str:
     return text
 
 
+def _models_section(summary: Path, models, cedh) -> list[str]:
+    """The report's Models section: fit table, why a row is infinite, residuals, states."""
+    parts = []
+    parts.append("<h2>Models</h2>")
+    test = _read_json(summary / "lambda_test.json")
+    if test:
+        parts.append(f"<p><b>{html.escape(_lambda_line(test))}</b></p>")
+    parts.append(_img(summary / "models.png", "model steady states", 760))
+    states = _read_csv(summary / "model_states.csv")
+    impossible = _impossible_classes(states, cedh)
+    title = "Fit to the pooled CEDH" if "l1" in models.columns else "Models run"
+    cells_note = (f" ({int(models['cells_in_classes'].iloc[0])} cells in the classes "
+                  "compared)" if "cells_in_classes" in models.columns else "")
+    parts.append(f"<h3>{title}{cells_note}</h3>")
+    parts.append('<p class="muted">L1: sum of absolute differences of the fractions; KL: '
+                 "Kullback-Leibler divergence of the model from the data; χ² and G: "
+                 "goodness-of-fit statistics with their p-values (small p: the model is "
+                 "rejected).</p>")
+    parts.append(_table(_models_table(models),
+                        html_cols=("fitted parameter [95 % CI]", "fixed parameters")))
+    for name, classes in impossible.items():
+        cl = ", ".join(map(str, classes))
+        count = int(cedh.loc[cedh[C.N_NEIGHBORS].isin(classes), C.COUNT].sum())
+        parts.append(
+            f'<p class="note"><b>Why {html.escape(name)} shows ∞ and p = 0.</b> Its steady '
+            f"state gives {cl}-sided cells a probability of exactly 0, yet the data has "
+            f"{count} of them. Under that model they are impossible, so the likelihood is "
+            "0: KL, χ² and G are infinite, their p-values are 0, and the Pearson residual "
+            f"of class {cl} is −∞ (its probability is shown as 0, never −0). The model is "
+            "rejected by those cells alone; L1, which has no logarithm or division, stays "
+            "finite and is the distance to compare it by.</p>")
+    comp = _read_csv(summary / "comparison.csv")
+    if comp is not None:
+        parts.append("<h3>Per class: model probability (Pearson residual)</h3>"
+                     '<p class="muted">Residual = (observed − expected count) / '
+                     "√expected; |residual| > 2 marks a class the model misses.</p>")
+        cols = _comparison_table(comp)
+        parts.append(_table(cols, html_cols=tuple(cols.columns[2:])))
+    if states is not None:
+        parts.append("<h3>Steady states (fraction of cells)</h3>"
+                     + _table(_wide_by_class(states, "model").reset_index()))
+    return parts
+
+
 def render_report(outdir, manifest: dict) -> str:
     """Return the HTML text of the report of the batch in ``outdir``.
 
@@ -365,44 +409,7 @@ def render_report(outdir, manifest: dict) -> str:
                      + "</div>")
     models = _read_csv(summary / "models.csv")
     if models is not None:
-        parts.append("<h2>Models</h2>")
-        test = _read_json(summary / "lambda_test.json")
-        if test:
-            parts.append(f"<p><b>{html.escape(_lambda_line(test))}</b></p>")
-        parts.append(_img(summary / "models.png", "model steady states", 760))
-        states = _read_csv(summary / "model_states.csv")
-        impossible = _impossible_classes(states, cedh)
-        title = "Fit to the pooled CEDH" if "l1" in models.columns else "Models run"
-        cells_note = (f" ({int(models['cells_in_classes'].iloc[0])} cells in the classes "
-                      "compared)" if "cells_in_classes" in models.columns else "")
-        parts.append(f"<h3>{title}{cells_note}</h3>")
-        parts.append('<p class="muted">L1: sum of absolute differences of the fractions; KL: '
-                     "Kullback-Leibler divergence of the model from the data; χ² and G: "
-                     "goodness-of-fit statistics with their p-values (small p: the model is "
-                     "rejected).</p>")
-        parts.append(_table(_models_table(models),
-                            html_cols=("fitted parameter [95 % CI]", "fixed parameters")))
-        for name, classes in impossible.items():
-            cl = ", ".join(map(str, classes))
-            count = int(cedh.loc[cedh[C.N_NEIGHBORS].isin(classes), C.COUNT].sum())
-            parts.append(
-                f'<p class="note"><b>Why {html.escape(name)} shows ∞ and p = 0.</b> Its steady '
-                f"state gives {cl}-sided cells a probability of exactly 0, yet the data has "
-                f"{count} of them. Under that model they are impossible, so the likelihood is "
-                "0: KL, χ² and G are infinite, their p-values are 0, and the Pearson residual "
-                f"of class {cl} is −∞ (its probability is shown as 0, never −0). The model is "
-                "rejected by those cells alone; L1, which has no logarithm or division, stays "
-                "finite and is the distance to compare it by.</p>")
-        comp = _read_csv(summary / "comparison.csv")
-        if comp is not None:
-            parts.append("<h3>Per class: model probability (Pearson residual)</h3>"
-                         '<p class="muted">Residual = (observed − expected count) / '
-                         "√expected; |residual| > 2 marks a class the model misses.</p>")
-            cols = _comparison_table(comp)
-            parts.append(_table(cols, html_cols=tuple(cols.columns[2:])))
-        if states is not None:
-            parts.append("<h3>Steady states (fraction of cells)</h3>"
-                         + _table(_wide_by_class(states, "model").reset_index()))
+        parts += _models_section(summary, models, cedh)
     sim = _read_csv(summary / "simulation.csv")
     if sim is not None:
         parts.append("<h2>Vertex simulations</h2>" + _table(_simulation_table(sim),

@@ -60,6 +60,45 @@ def _default_gain(dtype):
     return None, 0.0
 
 
+def _check_flicker(junction_gain, junction_fade, fade_to) -> None:
+    """Raise InputError unless the junction flicker options of render_membrane are valid."""
+    if junction_gain is not None:
+        try:
+            g_lo, g_hi = (float(v) for v in junction_gain)
+        except (TypeError, ValueError):
+            raise InputError(f"junction_gain must be a pair (low, high), got "
+                             f"{junction_gain!r}") from None
+        if not 0 <= g_lo <= g_hi:
+            raise InputError(f"junction_gain must satisfy 0 <= low <= high, got {junction_gain!r}")
+    for name, v in (("junction_fade", junction_fade), ("fade_to", fade_to)):
+        if not 0 <= float(v) <= 1:
+            raise InputError(f"{name} must be in [0, 1], got {v!r}")
+
+
+def _check_dtype(dtype) -> np.dtype:
+    """The output dtype of render_membrane: an unsigned integer or float numpy dtype."""
+    try:
+        dtype = np.dtype(dtype)
+    except TypeError:
+        raise InputError(f"dtype must be a numpy dtype such as 'uint16', got {dtype!r}") from None
+    if not (np.issubdtype(dtype, np.unsignedinteger) or np.issubdtype(dtype, np.floating)):
+        raise InputError(f"dtype must be an unsigned integer or float type, got {dtype}")
+    return dtype
+
+
+def _illumination(rng, shape, illumination: float) -> np.ndarray:
+    """Uneven illumination: tilted plane + vignetting, rescaled to [1 - illumination, 1]."""
+    yy, xx = np.indices(shape, dtype=float)
+    yy = yy / max(shape[0] - 1, 1) - 0.5
+    xx = xx / max(shape[1] - 1, 1) - 0.5
+    ang = rng.uniform(0, 2 * np.pi)
+    cy, cx = rng.uniform(-0.25, 0.25, 2)
+    light = -(np.cos(ang) * yy + np.sin(ang) * xx) - 1.5 * ((yy - cy) ** 2 + (xx - cx) ** 2)
+    span = light.max() - light.min()
+    light = (light - light.min()) / span if span > 0 else np.ones(shape)
+    return 1 - illumination + illumination * light
+
+
 def render_membrane(
     labels,
     *,
@@ -157,23 +196,8 @@ def render_membrane(
         membrane_variation, name="membrane_variation", allow_zero=True
     )
     read_noise = check_positive(read_noise, name="read_noise", allow_zero=True)
-    if junction_gain is not None:
-        try:
-            g_lo, g_hi = (float(v) for v in junction_gain)
-        except (TypeError, ValueError):
-            raise InputError(f"junction_gain must be a pair (low, high), got "
-                             f"{junction_gain!r}") from None
-        if not 0 <= g_lo <= g_hi:
-            raise InputError(f"junction_gain must satisfy 0 <= low <= high, got {junction_gain!r}")
-    for name, v in (("junction_fade", junction_fade), ("fade_to", fade_to)):
-        if not 0 <= float(v) <= 1:
-            raise InputError(f"{name} must be in [0, 1], got {v!r}")
-    try:
-        dtype = np.dtype(dtype)
-    except TypeError:
-        raise InputError(f"dtype must be a numpy dtype such as 'uint16', got {dtype!r}") from None
-    if not (np.issubdtype(dtype, np.unsignedinteger) or np.issubdtype(dtype, np.floating)):
-        raise InputError(f"dtype must be an unsigned integer or float type, got {dtype}")
+    _check_flicker(junction_gain, junction_fade, fade_to)
+    dtype = _check_dtype(dtype)
 
     rng = np.random.default_rng(seed)
     shape = labels.shape
@@ -208,16 +232,7 @@ def render_membrane(
         signal = flicker
     truth = truth + signal
 
-    # uneven illumination: tilted plane + vignetting, rescaled to [1 - illumination, 1]
-    yy, xx = np.indices(shape, dtype=float)
-    yy = yy / max(shape[0] - 1, 1) - 0.5
-    xx = xx / max(shape[1] - 1, 1) - 0.5
-    ang = rng.uniform(0, 2 * np.pi)
-    cy, cx = rng.uniform(-0.25, 0.25, 2)
-    light = -(np.cos(ang) * yy + np.sin(ang) * xx) - 1.5 * ((yy - cy) ** 2 + (xx - cx) ** 2)
-    span = light.max() - light.min()
-    light = (light - light.min()) / span if span > 0 else np.ones(shape)
-    light = 1 - illumination + illumination * light
+    light = _illumination(rng, shape, illumination)
 
     if noise > 0:
         # contrast k photons, cytoplasm variance k * background + read_noise^2
