@@ -46,6 +46,7 @@ __all__ = [
     "write_labels",
     "write_label_frames",
     "labels_from_skeleton",
+    "ome_label_metadata",
     "skeleton_from_labels",
     "read_tissue_analyzer",
     "write_tissue_analyzer",
@@ -468,16 +469,25 @@ def _label_tiff_options(ndim: int, dtype, pixel_size, frame_interval) -> dict:
         if frame_interval and ndim == 3:
             meta["finterval"] = float(frame_interval)
         return kw
-    import uuid  # tifffile draws a random UUID otherwise: same labels, same bytes
-
     key = f"segtopo labels {ndim} {np.dtype(dtype)} {pixel_size} {frame_interval}"
+    return {"ome": True, "metadata": ome_label_metadata(axes, pixel_size, frame_interval, key)}
+
+
+def ome_label_metadata(axes: str, pixel_size, frame_interval, key: str) -> dict:
+    """tifffile ``metadata`` of an OME-TIFF label image: axes, pixel size, frame interval.
+
+    Its UUID is derived from ``key`` (what the file holds): tifffile draws a random one
+    otherwise, and the same labels would not give the same bytes.
+    """
+    import uuid
+
     meta = {"axes": axes, "UUID": f"urn:uuid:{uuid.uuid5(uuid.NAMESPACE_URL, key)}"}
     if pixel_size:
         meta.update(PhysicalSizeX=float(pixel_size), PhysicalSizeXUnit="µm",
                     PhysicalSizeY=float(pixel_size), PhysicalSizeYUnit="µm")
-    if frame_interval and ndim == 3:
+    if frame_interval and "T" in axes:
         meta.update(TimeIncrement=float(frame_interval), TimeIncrementUnit="s")
-    return {"ome": True, "metadata": meta}
+    return meta
 
 
 def write_labels(path, labels, *, imagej: bool = True, pixel_size: float | None = None,

@@ -92,8 +92,7 @@ def tracks_to_graph_arrays(tracks: pd.DataFrame, divisions: pd.DataFrame | None 
     division = np.r_[np.zeros(len(links), bool), np.ones(len(div_edges), bool)]
     division_props = {}
     if divisions is not None and len(div_edges):
-        by_mother = divisions.drop_duplicates(C.PARENT_TRACK_ID).set_index(
-            divisions[C.PARENT_TRACK_ID].drop_duplicates().astype(np.int64))
+        by_mother = divisions.drop_duplicates(C.PARENT_TRACK_ID).set_index(C.PARENT_TRACK_ID)
         for col in DIVISION_EDGE_COLUMNS:
             if col in divisions.columns:
                 values = np.full(len(edges), np.nan)

@@ -116,19 +116,11 @@ def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: in
         return
     full = (n_frames, *shape) if n_frames > 1 else tuple(shape)
     axes = "TYX" if n_frames > 1 else "YX"
-    # an OME-TIFF: compressed, with the pixel size and frame interval; its UUID is derived
-    # from the stack (tifffile draws a random one otherwise: same inputs, same bytes)
-    import uuid
+    from segtopo.io import ome_label_metadata  # an OME-TIFF, compressed, with its calibration
 
     key = f"segtopo labels {stack.name if stack else path.name} {full} {np.dtype(dtype)}"
-    meta = {"axes": axes, "UUID": f"urn:uuid:{uuid.uuid5(uuid.NAMESPACE_URL, key)}"}
-    px = stack.pixel_size if stack else None
-    dt = stack.frame_interval if stack else None
-    if px:
-        meta.update(PhysicalSizeX=float(px), PhysicalSizeXUnit="µm",
-                    PhysicalSizeY=float(px), PhysicalSizeYUnit="µm")
-    if dt and n_frames > 1:
-        meta.update(TimeIncrement=float(dt), TimeIncrementUnit="s")
+    meta = ome_label_metadata(axes, stack.pixel_size if stack else None,
+                              stack.frame_interval if stack else None, key)
     with atomic_path(path) as tmp:
         tifffile.imwrite(tmp, pages(), shape=full, dtype=dtype, compression="zlib",
                          photometric="minisblack", ome=True, metadata=meta)

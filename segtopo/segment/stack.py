@@ -98,8 +98,8 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
        (0.3 to 0.7 of its area) and also >= 0.6 of another cell of the previous frame
        (so it continues that neighbour) is split in two: a marker watershed on the
        ridge map of the fine pass (:func:`segment` step 5), seeded by the cores of the
-       two previous cells inside it (the drift between the frames compensated by
-       ``segtopo.track.estimate_drift``). The split is kept when the daughter's piece
+       two previous cells inside it (the drift between the frames compensated: phase
+       correlation of the raw frames). The split is kept when the daughter's piece
        holds 0.3 to 0.7 of the mother's area.
 
     Frames with a correction mask or user seeds are never split (they are

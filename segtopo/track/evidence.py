@@ -101,13 +101,12 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
                           merged_back=pd.Series(dtype=bool),
                           confidence=pd.Series(dtype=float), confirmed=pd.Series(dtype=bool))
     last = int(tracks[C.FRAME].max()) if n_frames is None else int(n_frames) - 1
-    area = tracks.set_index([C.TRACK_ID, C.FRAME])[C.AREA]
-    area = area[~area.index.duplicated()]
     median = tracks[~tracks[C.IS_BORDER].astype(bool)].groupby(C.FRAME)[C.AREA].median()
 
+    area = _by_cell(tracks, C.AREA)
+
     def lookup(tid, frame):
-        idx = pd.MultiIndex.from_arrays([np.asarray(tid, np.int64), np.asarray(frame, np.int64)])
-        return area.reindex(idx).to_numpy(float)
+        return _at(area, tid, frame)
 
     f = out[C.FRAME].to_numpy(np.int64)
     mother = out[C.PARENT_TRACK_ID].to_numpy(np.int64)
@@ -161,7 +160,8 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
     confidence = np.where(merged, 0.5 * confidence, confidence)  # merging back speaks loudest
     enlarged = np.nan_to_num(enlargement) >= min_enlargement
     if evidence == "auto":
-        interior = ~_mother_is_border(tracks, mother, f - 1)
+        border = _at(_by_cell(tracks, C.IS_BORDER), mother, f - 1)
+        interior = np.nan_to_num(border, nan=1.0) == 0  # unknown counts as border
         evidence = "mitotic" if (enlarged & interior).any() else "persistence"
     if evidence == "mitotic":
         confirmed = ~merged & enlarged
@@ -173,9 +173,13 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
     return out
 
 
-def _mother_is_border(tracks: pd.DataFrame, mother: np.ndarray, frame: np.ndarray) -> np.ndarray:
-    """Whether each mother touches the image border in ``frame`` (unknown counts as border)."""
-    flag = tracks.set_index([C.TRACK_ID, C.FRAME])[C.IS_BORDER]
-    flag = flag[~flag.index.duplicated()].astype(float)
-    idx = pd.MultiIndex.from_arrays([np.asarray(mother, np.int64), np.asarray(frame, np.int64)])
-    return np.nan_to_num(flag.reindex(idx).to_numpy(float), nan=1.0) > 0
+def _by_cell(tracks: pd.DataFrame, column: str) -> pd.Series:
+    """``column`` as float, indexed by (track id, frame), for :func:`_at`."""
+    values = tracks.set_index([C.TRACK_ID, C.FRAME])[column]
+    return values[~values.index.duplicated()].astype(float)
+
+
+def _at(values: pd.Series, tid, frame) -> np.ndarray:
+    """The values of each (track id, frame); NaN where the track has no cell then."""
+    idx = pd.MultiIndex.from_arrays([np.asarray(tid, np.int64), np.asarray(frame, np.int64)])
+    return values.reindex(idx).to_numpy(float)
