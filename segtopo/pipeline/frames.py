@@ -16,17 +16,27 @@ the level of stacks. Its frame-wise work is spread instead:
   run's, byte for byte: the same functions on the same arrays. A stack with one correction
   mask per frame is segmented as one stream instead (marks carried forward from frame to
   frame cross every window's start), and the plan says so.
-* **topology**: cell tables of chunks of frames, read by the workers from ``labels.tif``
-  (or ``labels.ome.zarr``), concatenated in frame order.
+* **topology**: cell tables of chunks of frames, computed on the workers, concatenated in
+  frame order.
 * tracking, sigma_n, a_n, CEDH and figures run in the main process, sequentially (they
   are cheap beside segmentation, and tracking links frame t to t+1 in order).
 
-At most ``in_flight`` windows are submitted and not yet consumed, so memory is flat in
-the number of frames and bounded in the number of workers (:func:`ordered`).
+The stages are pipelined: the labels the temporal pass yields go, frame by frame, to the
+``labels.tif`` writer and to the stages that read them (:class:`Broadcast`): the cell
+tables (chunks of frames sent to the workers) and tracking (a thread of the main process),
+so that tracking and the temporal pass run while the workers segment later frames, instead
+of stage after stage. When the labels stage is cached, the cell tables are read by the
+workers from ``labels.tif`` (or ``labels.ome.zarr``) instead.
+
+At most ``in_flight`` windows are submitted and not yet consumed, and each listener holds
+at most :data:`QUEUE` frames, so memory is flat in the number of frames and bounded in the
+number of workers (:func:`ordered`).
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 
@@ -35,14 +45,19 @@ import numpy as np
 WINDOW = 4
 """Frames per segmentation task on local workers."""
 
-CLUSTER_WINDOW = 16
-"""Frames per segmentation task on a dask cluster (fewer, larger tasks)."""
+CLUSTER_WINDOW = 4
+"""Frames per segmentation task on a dask cluster. As small as on local workers: a task of
+one frame costs the scheduler about a millisecond, its results are held by the worker until
+they are taken, and the temporal pass starts when the first window is back."""
 
-TABLE_CHUNK = 8
+TABLE_CHUNK = 4
 """Frames per cell-table task."""
 
 IN_FLIGHT = 2
 """Tasks in flight per worker (one running, one queued)."""
+
+QUEUE = 8
+"""Frames of labels a listener of the labels stream may hold (:class:`Broadcast`)."""
 
 
 def ordered(submit: Callable | None, fn: Callable, tasks: Iterable, *,
@@ -83,6 +98,97 @@ def ordered(submit: Callable | None, fn: Callable, tasks: Iterable, *,
             fut.cancel()
 
 
+class Abandoned(Exception):
+    """The labels stream was abandoned (an error, or written again from its start)."""
+
+
+_END = object()
+
+
+class Broadcast:
+    """One stream of frames handed to several consumers, each in a thread of its own.
+
+    ``put`` gives a frame to every listener (blocking while a listener's queue of
+    :data:`QUEUE` frames is full: back-pressure, memory flat); ``close`` ends the stream;
+    ``abandon`` ends it with :class:`Abandoned` raised in the listeners' iterators. A
+    listener that stops (an error, its future holds it) is given no more frames; the
+    stream goes on for the others.
+
+    Examples
+    --------
+    >>> with Broadcast() as b:
+    ...     total = b.listen(sum)
+    ...     for x in range(4):
+    ...         b.put(x)
+    ...     b.close()
+    ...     total.result()
+    6
+    """
+
+    def __init__(self, size: int = QUEUE):
+        self._size = size
+        self._queues: list[queue.Queue] = []
+        self._futures: list = []
+        self._threads: list[threading.Thread] = []
+
+    def listen(self, fn: Callable[[Iterator], object]):
+        """Run ``fn(frames)`` in a thread on the stream; a future of its result."""
+        from concurrent.futures import Future
+
+        q: queue.Queue = queue.Queue(self._size)
+        fut: Future = Future()
+
+        def frames():
+            while True:
+                item = q.get()
+                if item is _END:
+                    return
+                if isinstance(item, Abandoned):
+                    raise item
+                yield item
+
+        def run():
+            try:
+                fut.set_result(fn(frames()))
+            except BaseException as exc:  # noqa: BLE001 - handed to the future
+                fut.set_exception(exc)
+
+        th = threading.Thread(target=run, name="segtopo-listener", daemon=True)
+        self._queues.append(q)
+        self._futures.append(fut)
+        self._threads.append(th)
+        th.start()
+        return fut
+
+    def _send(self, item) -> None:
+        for q, fut in zip(self._queues, self._futures, strict=True):
+            while not fut.done():  # a listener that has stopped reads no more
+                try:
+                    q.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+
+    def put(self, frame) -> None:
+        self._send(frame)
+
+    def close(self) -> None:
+        self._send(_END)
+
+    def abandon(self) -> None:
+        self._send(Abandoned("the labels stream was abandoned"))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if exc[0] is not None:
+            self.abandon()
+        for th in self._threads:
+            th.join()
+        return False
+
+
 def segment_window(task: dict) -> list[tuple]:
     """Segment the frames of one window; runs on a worker.
 
@@ -99,7 +205,8 @@ def segment_window(task: dict) -> list[tuple]:
     Returns
     -------
     list of (labels, ridge, drift, fixed)
-        :func:`segtopo.segment.segment_frames` of the window.
+        :func:`segtopo.segment.segment_frames` of the window, the labels sent as uint16
+        when they fit (half the bytes; :func:`temporal_pass` makes them int32 again).
     """
     from segtopo import segment as S
 
@@ -114,8 +221,15 @@ def segment_window(task: dict) -> list[tuple]:
     if task.get("lead"):  # the previous window's last raw frame: only for the drift onto
         previous, frames = frames[0], frames[1:]  # this window's first frame, not segmented
         per_frame = {key: v[1:] for key, v in per_frame.items()}
-    return list(S.segment_frames(frames, drift=task["drift"], previous=previous,
-                                 **task["options"], **per_frame))
+    return [(_packed(lab), *rest) for lab, *rest in S.segment_frames(
+        frames, drift=task["drift"], previous=previous, **task["options"], **per_frame)]
+
+
+def _packed(lab: np.ndarray) -> np.ndarray:
+    """Labels as uint16 when they fit (the same values, half the bytes to send)."""
+    top = np.iinfo(np.uint16).max
+    return lab.astype(np.uint16) if lab.size == 0 or (lab.min() >= 0 and lab.max() <= top) \
+        else lab
 
 
 def temporal_pass(windows: Iterable[list[tuple]], *, temporal: bool = True) -> Iterator:
@@ -126,15 +240,18 @@ def temporal_pass(windows: Iterable[list[tuple]], *, temporal: bool = True) -> I
     """
     from segtopo import segment as S
 
-    yield from S.temporal_pass((f for window in windows for f in window), temporal=temporal)
+    frames = ((np.asarray(lab).astype(np.int32, copy=False), *rest)
+              for window in windows for lab, *rest in window)
+    yield from S.temporal_pass(frames, temporal=temporal)
 
 
 def table_chunk(task: dict):
     """Cell tables of frames ``start`` .. ``stop - 1`` of a stack's labels; runs on a worker.
 
-    ``task``: ``labels`` (path of labels.tif / labels.ome.zarr), ``start``, ``stop``,
-    ``masks`` (list of per-frame masks or None), ``pixel_size``, ``options`` (keyword
-    arguments of :func:`segtopo.topology.cell_table`). Returns one DataFrame.
+    ``task``: ``frames`` (the label frames) or ``labels`` (path of labels.tif /
+    labels.ome.zarr, to read them from), ``start``, ``stop``, ``masks`` (list of per-frame
+    masks or None), ``pixel_size``, ``options`` (keyword arguments of
+    :func:`segtopo.topology.cell_table`). Returns one DataFrame.
     """
     import pandas as pd
 
@@ -143,9 +260,11 @@ def table_chunk(task: dict):
 
     tables = []
     masks = task["masks"] or [None] * (task["stop"] - task["start"])
-    for t, lab, m in zip(range(task["start"], task["stop"]),
-                         _label_pages(task["labels"], task["start"], task["stop"]), masks,
-                         strict=True):
+    labels = task.get("frames")
+    if labels is None:
+        labels = _label_pages(task["labels"], task["start"], task["stop"])
+    for t, lab, m in zip(range(task["start"], task["stop"]), labels, masks, strict=True):
+        lab = np.asarray(lab).astype(np.int32, copy=False)
         tables.append(T.cell_table(lab, frame=t, pixel_size=task["pixel_size"],
                                    mask=None if m is None else np.asarray(m) != 0,
                                    **task["options"]))

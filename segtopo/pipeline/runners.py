@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import threading
 import time
@@ -227,13 +228,20 @@ def _labels_output(stack: Stack, folder: Path, kw: dict) -> Path:
     return folder / _LABEL_FILES[fmt]
 
 
-def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
+def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None, stream=None) -> list[str]:
+    """Segment a raw stack into ``labels.tif`` (or ``labels.ome.zarr``).
+
+    ``pool``: spread windows of frames over workers (:mod:`segtopo.pipeline.frames`);
+    ``stream``: a :class:`segtopo.pipeline.frames.Broadcast` given every frame's labels
+    (int32) as they are made, closed at the end (abandoned if the labels are written
+    again: more labels than uint16 holds).
+    """
     from segtopo.pipeline import frames as F
 
     out = _labels_output(stack, folder, kw)
     submit, in_flight, cluster = (None, 1, False) if pool is None else (*pool, False)[:3]
 
-    def frames():
+    def frames(listeners=None):
         # a time-lapse is segmented as one (streamed): daughters of rounded, dividing cells
         # that a frame merges with a neighbour are split back (segment_stack, temporal=True).
         # Windows of frames are segmented on the workers (with the drift between their
@@ -241,14 +249,22 @@ def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
         tasks = _segment_tasks(stack, kw, window=F.CLUSTER_WINDOW if cluster else F.WINDOW,
                                drift=True)
         windows = F.ordered(submit, F.segment_window, tasks, in_flight=in_flight)
-        yield from F.temporal_pass(windows)
+        for lab in F.temporal_pass(windows):
+            if listeners is not None:
+                listeners.put(np.asarray(lab).astype(np.int32, copy=False))
+            yield lab
 
     try:
-        _write_label_stack(out, frames(), n_frames=stack.n_frames, shape=stack.shape,
+        _write_label_stack(out, frames(stream), n_frames=stack.n_frames, shape=stack.shape,
                            stack=stack)
     except _LabelOverflow:
+        if stream is not None:  # its listeners read the labels from the file instead
+            stream.abandon()
+            stream = None
         _write_label_stack(out, frames(), n_frames=stack.n_frames, shape=stack.shape,
                            dtype=np.uint32, stack=stack)
+    if stream is not None:
+        stream.close()
     return [out.name]
 
 
@@ -263,20 +279,34 @@ def _run_labels(stack: Stack, folder: Path, kw: dict) -> list[str]:
     return [out.name]
 
 
-def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
+def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
+                  labels: Iterable | None = None) -> list[str]:
+    """Cell tables of every frame into ``cells.csv``.
+
+    ``labels``: the label frames as they are made (a frame-parallel run streams them from
+    the segmentation); None reads them from the stack's labels output. With ``pool``,
+    chunks of frames go to the workers (they read them from the labels output themselves,
+    unless given).
+    """
     from segtopo.pipeline import frames as F
 
     submit, in_flight = (None, 1) if pool is None else pool[:2]
     mask = _aux_frames(stack.mask, stack.n_frames)
     masks = _per_frame(mask, stack.n_frames)
-    labels = os.fspath(_labels_path(folder))
+    path = os.fspath(_labels_path(folder))
+    given = None if labels is None else iter(labels)
 
     def tasks():
         for a in range(0, stack.n_frames, F.TABLE_CHUNK):
             b = min(a + F.TABLE_CHUNK, stack.n_frames)
             ms = [next(masks) for _ in range(a, b)]
-            yield {"labels": labels, "start": a, "stop": b, "pixel_size": stack.pixel_size,
-                   "masks": None if all(m is None for m in ms) else ms, "options": kw}
+            task = {"start": a, "stop": b, "pixel_size": stack.pixel_size,
+                    "masks": None if all(m is None for m in ms) else ms, "options": kw}
+            if given is None:
+                task["labels"] = path
+            else:  # sent as uint16 when they fit, int32 again on the worker
+                task["frames"] = [F._packed(lab) for lab in itertools.islice(given, b - a)]
+            yield task
 
     # the table is written chunk by chunk as the chunks come, in frame order (the same
     # text as one write of the whole table: same columns, same dtypes, same float format)
@@ -301,7 +331,8 @@ def _run_cedh(stack: Stack, folder: Path, kw: dict) -> list[str]:
 _TRACK_FILES = ("tracks.csv", "divisions.csv", "t1.csv", "res_track.txt")
 
 
-def _run_track(stack: Stack, folder: Path, kw: dict) -> list[str]:
+def _run_track(stack: Stack, folder: Path, kw: dict, labels: Iterable | None = None) -> list[str]:
+    """Track the stack's labels (``labels``: the frames as they are made; None reads them)."""
     from segtopo import track as TR
 
     topo = kw.pop("_topology", {})
@@ -315,7 +346,8 @@ def _run_track(stack: Stack, folder: Path, kw: dict) -> list[str]:
                           **{k: kw[k] for k in ("background", "min_contact", "persistence")
                              if k in kw})
     else:
-        TR.track_labels_to_dir(_labels_frames(folder), folder, n_frames=stack.n_frames,
+        frames = _labels_frames(folder) if labels is None else labels
+        TR.track_labels_to_dir(frames, folder, n_frames=stack.n_frames,
                                frame_interval=stack.frame_interval, figures=False,
                                pixel_size=stack.pixel_size, **kw)
     files = sorted(p.name for p in folder.glob("mask*.tif"))
@@ -521,6 +553,11 @@ _BESIDE = {"topology": ("track",)}
 """Frame-parallel runs: the cell tables (on the workers) are computed while this process
 tracks (both read only the labels); the stages that read the cell table wait for it."""
 
+_STREAMED = ("topology", "track")
+"""Frame-parallel runs: stages given the labels frame by frame as the segmentation makes
+them (each in a thread here; the cell tables' chunks go on to the workers), so that they
+run while the workers segment later frames."""
+
 
 def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
     """The order to run a stack's stages in (results do not depend on it).
@@ -532,6 +569,14 @@ def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
         return list(stages)
     late = [s for s in stages if "topology" in STAGES[s].needs and s != "track"]
     return [s for s in stages if s not in late] + late
+
+
+def _streamed(stack: Stack, folder: Path, stages: list[str], keys: dict) -> list[str]:
+    """The stages to feed from the segmentation's labels stream (frame-parallel runs)."""
+    if stages[0] != "segment" or _valid_record(folder, "segment", keys["segment"]):
+        return []
+    return [s for s in _STREAMED if s in stages and not (s == "track" and stack.lineage)
+            and _valid_record(folder, s, keys[s]) is None]
 
 
 def _run_stack(job: dict, pool: tuple | None = None) -> dict:
@@ -547,6 +592,8 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
         (file -> SHA-256), ``stages`` (stage -> ``cached``, ``seconds``,
         ``computed_seconds``, ``key``), ``keys``, ``seconds``.
     """
+    from segtopo.pipeline import frames as F
+
     t_start, cpu_start, wait_start = time.perf_counter(), time.process_time(), _cpu_wait()
     stack = Stack(**job["stack"])
     folder = Path(job["folder"])
@@ -561,48 +608,66 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
             if p:
                 hashes[aux] = _sha256_file(p)
                 out["inputs"][p] = hashes[aux]
-        keys: dict[str, str] = {}
         stages = job["stages"]
+        keys: dict[str, str] = {}
+        for stage in stages:  # planned order: a stage after the stages it reads
+            keys[stage] = _key(stage, job["params"].get(stage, {}), job["version"],
+                               [keys[u] for u in _upstream(stage, stages)],
+                               _stage_context(stage, stack, hashes))
         background: dict = {}  # stage -> future of a stage running beside the next ones
+        streamed = _streamed(stack, folder, stages, keys) if pool is not None else []
 
-        def compute(stage, key, params):
+        def compute(stage, key, params, **given):
             t0 = time.perf_counter()
             extra = {"pool": pool} if pool is not None and stage in _FRAME_PARALLEL else {}
-            outputs = _RUNNERS[stage](stack, folder, dict(params), **extra)
+            outputs = _RUNNERS[stage](stack, folder, dict(params), **extra, **given)
             dt = time.perf_counter() - t0
             _write_record(folder, stage, key, outputs, dt)
             out["stages"][stage] = {"cached": False, "seconds": round(dt, 4),
                                     "computed_seconds": round(dt, 4), "key": key}
 
+        def wait(name):
+            nonlocal stage
+            stage, waiting = name, stage  # an error there is that stage's
+            try:
+                background.pop(name).result()
+            except F.Abandoned:  # the labels were written again: read them from the file
+                compute(name, keys[name], job["params"].get(name, {}))
+            stage = waiting
+
         with contextlib.ExitStack() as threads:
+            stream = threads.enter_context(F.Broadcast()) if streamed else None
             for stage in _stage_order(stages, pool is not None):
                 params = job["params"].get(stage, {})
-                ups = _upstream(stage, stages)
-                key = _key(stage, params, job["version"], [keys[u] for u in ups],
-                           _stage_context(stage, stack, hashes))
-                for u in ups:  # a stage waits for the stages it reads that run beside it
+                key = keys[stage]
+                for u in _upstream(stage, stages):  # wait for the stages it reads
                     if u in background:
-                        stage, waiting = u, stage  # an error there is that stage's
-                        background.pop(u).result()
-                        stage = waiting
+                        wait(u)
+                if stage in streamed:  # running since the segmentation started
+                    continue
                 rec = _valid_record(folder, stage, key)
                 if rec is not None:
                     out["stages"][stage] = {"cached": True, "seconds": 0.0,
                                             "computed_seconds": rec.get("seconds"), "key": key}
-                else:
-                    _drop_record(folder, stage)
-                    if pool is not None and stage in _BESIDE and any(
-                            s in stages for s in _BESIDE[stage]):
-                        from concurrent.futures import ThreadPoolExecutor
+                    continue
+                _drop_record(folder, stage)
+                if stream is not None and stage == stages[0]:
+                    for s in streamed:  # the stages fed the labels as they are made
+                        _drop_record(folder, s)
+                        background[s] = stream.listen(
+                            lambda labels, s=s: compute(s, keys[s], job["params"].get(s, {}),
+                                                        labels=labels))
+                    compute(stage, key, params, stream=stream)
+                elif pool is not None and stage in _BESIDE and any(
+                        s in stages for s in _BESIDE[stage]):
+                    from concurrent.futures import ThreadPoolExecutor
 
-                        ex = threads.enter_context(ThreadPoolExecutor(1))
-                        background[stage] = ex.submit(compute, stage, key, params)
-                    else:
-                        compute(stage, key, params)
-                keys[stage] = key
-            for name, fut in background.items():
-                stage = name  # an error there is that stage's
-                fut.result()
+                    ex = threads.enter_context(ThreadPoolExecutor(1))
+                    background[stage] = ex.submit(compute, stage, key, params)
+                else:
+                    compute(stage, key, params)
+            for name in list(background):
+                wait(name)
         out["stages"] = {st: out["stages"][st] for st in stages}
         out["keys"] = keys
     except Exception as exc:  # one failing stack never stops the batch
