@@ -251,14 +251,17 @@ def table_chunk(task: dict):
     ``task``: ``frames`` (the label frames) or ``labels`` (path of labels.tif /
     labels.ome.zarr, to read them from), ``start``, ``stop``, ``masks`` (list of per-frame
     masks or None), ``pixel_size``, ``options`` (keyword arguments of
-    :func:`segtopo.topology.cell_table`). Returns one DataFrame.
+    :func:`segtopo.topology.cell_table`), optionally ``measure`` (keyword arguments of
+    :func:`segtopo.track.tracker.measure_frame`: the first step of tracking, which needs
+    no state, done here too). Returns one DataFrame; with ``measure``, the DataFrame and
+    the list of measured frames.
     """
     import pandas as pd
 
     from segtopo import topology as T
     from segtopo.pipeline.runners import _label_pages
 
-    tables = []
+    tables, measured = [], []
     masks = task["masks"] or [None] * (task["stop"] - task["start"])
     labels = task.get("frames")
     if labels is None:
@@ -268,4 +271,9 @@ def table_chunk(task: dict):
         tables.append(T.cell_table(lab, frame=t, pixel_size=task["pixel_size"],
                                    mask=None if m is None else np.asarray(m) != 0,
                                    **task["options"]))
-    return pd.concat(tables, ignore_index=True)
+        if task.get("measure") is not None:
+            from segtopo.track.tracker import measure_frame
+
+            measured.append(measure_frame(t, lab, **task["measure"]))
+    table = pd.concat(tables, ignore_index=True)
+    return table if task.get("measure") is None else (table, measured)

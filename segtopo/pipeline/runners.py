@@ -280,13 +280,15 @@ def _run_labels(stack: Stack, folder: Path, kw: dict) -> list[str]:
 
 
 def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
-                  labels: Iterable | None = None) -> list[str]:
+                  labels: Iterable | None = None, measured=None) -> list[str]:
     """Cell tables of every frame into ``cells.csv``.
 
     ``labels``: the label frames as they are made (a frame-parallel run streams them from
     the segmentation); None reads them from the stack's labels output. With ``pool``,
     chunks of frames go to the workers (they read them from the labels output themselves,
-    unless given).
+    unless given). ``measured``: ``(stream, options)``, the workers also make the first
+    step of tracking (:func:`segtopo.track.tracker.measure_frame` with those options), and
+    the measured frames go, in order, to ``stream`` (a ``frames.Broadcast``, then closed).
     """
     from segtopo.pipeline import frames as F
 
@@ -301,7 +303,8 @@ def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
             b = min(a + F.TABLE_CHUNK, stack.n_frames)
             ms = [next(masks) for _ in range(a, b)]
             task = {"start": a, "stop": b, "pixel_size": stack.pixel_size,
-                    "masks": None if all(m is None for m in ms) else ms, "options": kw}
+                    "masks": None if all(m is None for m in ms) else ms, "options": kw,
+                    "measure": None if measured is None else measured[1]}
             if given is None:
                 task["labels"] = path
             else:  # sent as uint16 when they fit, int32 again on the worker
@@ -310,10 +313,21 @@ def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
 
     # the table is written chunk by chunk as the chunks come, in frame order (the same
     # text as one write of the whole table: same columns, same dtypes, same float format)
-    with atomic_path(folder / "cells.csv") as tmp, open(tmp, "w", newline="") as fh:
-        for i, table in enumerate(F.ordered(submit, F.table_chunk, tasks(),
-                                            in_flight=in_flight)):
-            table.to_csv(fh, index=False, header=i == 0, lineterminator="\n")
+    try:
+        with atomic_path(folder / "cells.csv") as tmp, open(tmp, "w", newline="") as fh:
+            for i, table in enumerate(F.ordered(submit, F.table_chunk, tasks(),
+                                                in_flight=in_flight)):
+                if measured is not None:
+                    table, frames = table
+                    for fr in frames:
+                        measured[0].put(fr)
+                table.to_csv(fh, index=False, header=i == 0, lineterminator="\n")
+    except BaseException:
+        if measured is not None:  # tracking reads the labels from the file instead
+            measured[0].abandon()
+        raise
+    if measured is not None:
+        measured[0].close()
     return ["cells.csv"]
 
 
@@ -335,9 +349,7 @@ def _run_track(stack: Stack, folder: Path, kw: dict, labels: Iterable | None = N
     """Track the stack's labels (``labels``: the frames as they are made; None reads them)."""
     from segtopo import track as TR
 
-    topo = kw.pop("_topology", {})
-    kw = {**kw, "background": topo.get("background", 0),
-          "min_contact": topo.get("min_contact", 1)}
+    kw = _track_options(kw)
     for old in folder.glob("mask*.tif"):  # masks of an earlier, different tracking
         old.unlink()
     if stack.lineage:  # a CTC input: its lineage is taken as it is, not re-tracked
@@ -357,6 +369,21 @@ def _run_track(stack: Stack, folder: Path, kw: dict, labels: Iterable | None = N
     if missing:
         raise RuntimeError(f"tracking wrote no {', '.join(missing)}")
     return files
+
+
+def _track_options(kw: dict) -> dict:
+    """The keyword arguments of tracking: its own, with the neighbour rule of topology."""
+    kw = dict(kw)
+    topo = kw.pop("_topology", {})
+    return {**kw, "background": topo.get("background", 0),
+            "min_contact": topo.get("min_contact", 1)}
+
+
+def _measure_options(stack: Stack, kw: dict) -> dict:
+    """What the first step of tracking (``measure_frame``) needs of tracking's options."""
+    kw = _track_options(kw)
+    return {"background": kw["background"], "min_contact": kw["min_contact"],
+            "pixel_size": stack.pixel_size, "drift": kw.get("drift", True)}
 
 
 def _json_clean(d: dict) -> dict:
@@ -579,6 +606,26 @@ def _streamed(stack: Stack, folder: Path, stages: list[str], keys: dict) -> list
             and _valid_record(folder, s, keys[s]) is None]
 
 
+def _listen(stream, streamed: list[str], compute: Callable, background: dict,
+            threads: contextlib.ExitStack, *, measure: dict) -> None:
+    """Start the streamed stages on the labels stream (futures into ``background``).
+
+    When both run, tracking is given the frames the workers measured with the cell tables
+    (the first step of tracking, :func:`segtopo.track.tracker.measure_frame`), through a
+    second stream, instead of the label images.
+    """
+    from segtopo.pipeline import frames as F
+
+    if "topology" in streamed and "track" in streamed:
+        measured = threads.enter_context(F.Broadcast())
+        background["topology"] = stream.listen(
+            lambda labels: compute("topology", labels=labels, measured=(measured, measure)))
+        background["track"] = measured.listen(lambda frames: compute("track", labels=frames))
+        return
+    for s in streamed:
+        background[s] = stream.listen(lambda labels, s=s: compute(s, labels=labels))
+
+
 def _run_stack(job: dict, pool: tuple | None = None) -> dict:
     """Run (or take from the cache) every stage of one stack; never raises.
 
@@ -652,11 +699,11 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
                     continue
                 _drop_record(folder, stage)
                 if stream is not None and stage == stages[0]:
-                    for s in streamed:  # the stages fed the labels as they are made
+                    _listen(stream, streamed, lambda s, **given: compute(
+                        s, keys[s], job["params"].get(s, {}), **given), background, threads,
+                        measure=_measure_options(stack, job["params"].get("track", {})))
+                    for s in streamed:
                         _drop_record(folder, s)
-                        background[s] = stream.listen(
-                            lambda labels, s=s: compute(s, keys[s], job["params"].get(s, {}),
-                                                        labels=labels))
                     compute(stage, key, params, stream=stream)
                 elif pool is not None and stage in _BESIDE and any(
                         s in stages for s in _BESIDE[stage]):

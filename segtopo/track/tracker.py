@@ -152,7 +152,7 @@ def track(
                        on_frame=on_frame, **options)
     t = -1
     for t, raw in enumerate(frames):
-        cur = tracker.measure(t, raw)
+        cur = tracker.measure(t, raw)  # or a frame measured already (measure_frame)
         del raw
         tracker.add(cur)
     if t < 0:
@@ -163,6 +163,36 @@ def track(
             "need >= 2 frames"
         )
     return tracker.result(evidence)
+
+
+def measure_frame(t: int, raw, *, background: int = 0, min_contact: int = 1,
+                  pixel_size: float | None = None, drift: bool = True) -> _Frame:
+    """Step 1 of :func:`track` for frame ``t`` on its own (it needs no state).
+
+    Frames measured so, e.g. on other processes, may be given to :func:`track` in place of
+    their label images, with the same options: the result is the same.
+    """
+    background = int(background)
+    min_contact = int(check_positive(min_contact, name="min_contact"))
+    lab = check_labels(raw, name=f"labels (frame {t})")
+    return _measure(t, lab, background=background, min_contact=min_contact,
+                    pixel_size=pixel_size, drift=drift)
+
+
+def _measure(t, lab, *, background, min_contact, pixel_size, drift) -> _Frame:
+    """The cell table, neighbour pairs, compact labels (and phase map) of one frame."""
+    pairs = neighbor_pairs(lab, background=background, min_contact=1)
+    cells = cell_table(lab, background=background, min_contact=min_contact,
+                       pixel_size=pixel_size, frame=t, pairs=pairs)
+    labels = cells[C.LABEL].to_numpy()
+    compact = _compact_labels(lab, labels)
+    area = np.concatenate([[1], cells[C.AREA].to_numpy()]).astype(np.int64)
+    pp = pairs[pairs[C.CONTACT] >= min_contact]
+    pa = np.searchsorted(labels, pp[C.LABEL_A].to_numpy()) + 1
+    pb = np.searchsorted(labels, pp[C.LABEL_B].to_numpy()) + 1
+    return _Frame(t, compact, labels, area, cells,
+                  (pa, pb, pp[C.CONTACT].to_numpy().astype(np.int64)),
+                  _phase_map(compact) if drift else None)
 
 
 def _check_track_options(*, frame_ids, background, min_contact, min_iou, division_coverage,
@@ -238,28 +268,31 @@ class _Tracker:
             "track_b": np.maximum(ta, tb), C.CONTACT: pc}))
 
     def measure(self, t: int, raw) -> _Frame:
-        """Step 1: the cell table, neighbour pairs and compact labels of frame ``t``."""
-        background, min_contact = self.background, self.min_contact
-        lab = check_labels(raw, name=f"labels (frame {t})")
+        """Step 1: the cell table, neighbour pairs and compact labels of frame ``t``.
+
+        ``raw`` may be the :func:`measure_frame` of frame ``t`` already (with this
+        tracker's options), e.g. computed on another process.
+        """
+        if isinstance(raw, _Frame):
+            if raw.t != t:
+                raise ValueError(f"measured frame {raw.t} given as frame {t}")
+            fr = raw
+        else:
+            lab = check_labels(raw, name=f"labels (frame {t})")
+            self._check_shape(t, lab.shape)
+            fr = _measure(t, lab, background=self.background, min_contact=self.min_contact,
+                          pixel_size=self.pixel_size, drift=self.drift)
+        self._check_shape(t, fr.compact.shape)
+        return fr
+
+    def _check_shape(self, t: int, shape):
         if self.shape is None:
-            self.shape = lab.shape
-        elif lab.shape != self.shape:
+            self.shape = shape
+        elif shape != self.shape:
             raise InputError(
-                f"labels (frame {t}) has shape {lab.shape} but frame 0 has shape "
+                f"labels (frame {t}) has shape {shape} but frame 0 has shape "
                 f"{self.shape}; all frames of a time-lapse must have one shape"
             )
-        pairs = neighbor_pairs(lab, background=background, min_contact=1)
-        cells = cell_table(lab, background=background, min_contact=min_contact,
-                           pixel_size=self.pixel_size, frame=t, pairs=pairs)
-        labels = cells[C.LABEL].to_numpy()
-        compact = _compact_labels(lab, labels)
-        area = np.concatenate([[1], cells[C.AREA].to_numpy()]).astype(np.int64)
-        pp = pairs[pairs[C.CONTACT] >= min_contact]
-        pa = np.searchsorted(labels, pp[C.LABEL_A].to_numpy()) + 1
-        pb = np.searchsorted(labels, pp[C.LABEL_B].to_numpy()) + 1
-        return _Frame(t, compact, labels, area, cells,
-                      (pa, pb, pp[C.CONTACT].to_numpy().astype(np.int64)),
-                      _phase_map(compact) if self.drift else None)
 
     def _first(self, cur: _Frame):
         """The first frame: every cell starts a track."""
