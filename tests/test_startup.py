@@ -25,14 +25,15 @@ def test_help_imports_no_numerical_library():
     assert not heavy & mods, sorted(heavy & mods)
 
 
-def test_model_json_needs_numpy_and_scipy_linalg_only():
+def test_model_json_needs_numpy_only():
     mods = _modules_after(
         "import contextlib, io\nfrom segtopo.cli import main\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         "    main(['model', 'proliferation', '--steady-state', '--json'])")
     assert "numpy" in mods
+    # scipy.linalg alone costs 0.3 s to import: the spectra come from numpy.linalg
     for m in ("pandas", "matplotlib", "skimage", "cv2", "tifffile", "networkx",
-              "scipy.stats", "scipy.integrate", "scipy.optimize", "scipy.special",
+              "scipy.linalg", "scipy.stats", "scipy.integrate", "scipy.optimize", "scipy.special",
               "scipy.ndimage"):
         assert m not in mods, m
 

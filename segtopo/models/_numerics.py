@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import lapack
 
 from segtopo.models._weights import _drop_nearest
 
@@ -21,9 +20,27 @@ def _residual(model, p) -> float:
     return float(np.max(np.abs(model.rhs(0.0, p))) / model.rate_scale)
 
 
+def _geev(a, *, right=False):
+    """``(wr, wi, vr, info)`` of a real square matrix, as LAPACK ``dgeev`` gives them.
+
+    Through ``numpy.linalg`` (the same ``geev``): importing ``scipy.linalg`` for it costs
+    0.3 s, more than a steady state from the command line takes. ``vr`` (with ``right``)
+    is complex, its columns of real eigenvalues real; ``info`` is 1 when ``geev`` did not
+    converge or ``a`` holds a NaN or an infinity, else 0.
+    """
+    try:
+        if right:
+            w, vr = np.linalg.eig(a)
+        else:
+            w, vr = np.linalg.eigvals(a), None
+    except np.linalg.LinAlgError:
+        return None, None, None, 1
+    return np.real(w), np.imag(w), vr, 0
+
+
 def _linear_spectrum(model, lin):
     """(relaxation time, stiffness) of a linear generator: its spectrum minus the zero."""
-    wr, wi, _, _, info = lapack.dgeev(lin, compute_vl=0, compute_vr=0)
+    wr, wi, _, info = _geev(lin)
     if info != 0:
         return np.nan, np.nan
     keep = np.ones(wr.size, dtype=bool)
@@ -57,7 +74,7 @@ def _tangent_spectrum(model, p):
         return np.nan, np.nan
     if big < 1e6 * model.rate_scale and not getattr(model, "conserves_mean", False):
         # well scaled: the balanced spectrum of J itself, minus the mode 1^T J = c 1^T
-        wr, _, _, _, info = lapack.dgeev(jac, compute_vl=0, compute_vr=0)
+        wr, _, _, info = _geev(jac)
         if info == 0 and math.isfinite(float(wr.sum())):  # |wr| <= K big: no overflow
             rates = -wr
             # drop the mode 1^T J = c 1^T (rate -c): overwrite it by another entry, which
@@ -150,9 +167,11 @@ def _clean(p, tol):
 
 
 def _solve_small(a, b):
-    """``a x = b`` by LAPACK ``dgesv`` (no Python overhead); None if ``a`` is singular."""
-    _, _, x, info = lapack.dgesv(a, b)
-    return x if info == 0 else None
+    """``a x = b`` (LAPACK ``gesv``); None if ``a`` is singular."""
+    try:
+        return np.linalg.solve(a, b)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def _newton_polish(model, p, res=None, *, iters=4, f=None, return_rhs=False):
@@ -204,8 +223,5 @@ def _newton_polish(model, p, res=None, *, iters=4, f=None, return_rhs=False):
 
 
 def _eigvals(a):
-    """Eigenvalues (real parts) of a real square matrix: LAPACK dgeev, balanced, no copy."""
-    wr, _, _, _, info = lapack.dgeev(a, compute_vl=0, compute_vr=0)
-    if info != 0:
-        raise np.linalg.LinAlgError("eigenvalues did not converge")
-    return wr
+    """Eigenvalues (real parts) of a real square matrix (LAPACK ``geev``, balanced)."""
+    return np.real(np.linalg.eigvals(a))

@@ -9,17 +9,12 @@ Imports: ``segtopo.models._numerics`` only; never ``pipeline``, ``cli`` or ``rep
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import lapack
 
-from segtopo.models._numerics import _clean, _eigvals, _newton_polish
+from segtopo.models._numerics import _clean, _eigvals, _geev, _newton_polish
 
 
 def _perron(a):
-    wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0, compute_vr=1)
-    i = int(np.argmax(wr)) if info == 0 else 0
-    if info == 0 and wi[i] == 0:  # a real rightmost eigenvalue: LAPACK's vector is real
-        v = vr[:, i]
-        return float(wr[i]), v / v.sum() if v.sum() != 0 else v
+    """(rightmost eigenvalue, its eigenvector scaled to sum 1) of a real square matrix."""
     with np.errstate(all="ignore"):
         ev, vec = np.linalg.eig(a)
     i = int(np.argmax(np.real(ev)))
@@ -114,9 +109,10 @@ def _perron_direct(model):
         extra["perron_direct"] = a
     if a is False:
         return None
-    wr, wi, _, vr, info = lapack.dgeev(a, compute_vl=0, compute_vr=1)
+    wr, wi, vr, info = _geev(a, right=True)
     if info != 0:
         return None
+    vr = np.real(vr)  # exact for the columns of real eigenvalues, the only ones kept
     wt = terms[0][3]
     # all eigenvectors at once, scaled to sum 1; a steady state needs a real positive
     # eigenvalue equal to w.p / max w and a (nearly) non-negative vector: the others
@@ -146,6 +142,10 @@ def _perron_newton(model, s, g, lws, scaled, *, max_iter=12):
     or no convergence in ``max_iter`` steps, returns None and the caller bisects.
     Accepted only when the polished residual is at rounding level.
     """
+    # left and right vectors in one call: numpy.linalg has no left vectors, so this
+    # fallback path (not taken by the direct solve) pays the import of scipy.linalg
+    from scipy.linalg import lapack
+
     lo, hi = -np.inf, 0.0
     # start from S at the uniform-division steady state weighted by sigma
     x = float(np.log(np.exp(lws) @ np.full(lws.size, 1.0 / lws.size)))
