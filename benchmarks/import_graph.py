@@ -28,10 +28,13 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "segtopo"
 FLOORS = {
-    "_columns": 0, "_validate": 0, "_atomic": 0, "_drift": 0, "_package": 0, "": 0,
-    "io": 1, "segment": 1, "topology": 1, "track": 1, "lineage": 1, "stats": 1, "models": 1,
-    "compare": 1, "synthetic": 1, "vertex": 1,
-    "figures": 2, "report": 3, "pipeline": 3, "cli": 4, "__main__": 4,
+    "_columns": 0, "_validate": 0, "_atomic": 0, "_drift": 0, "_package": 0, "_progress": 0,
+    "": 0,
+    "io": 1, "_kind": 1, "_tissue_analyzer": 1, "ngff": 1, "segment": 1, "topology": 1,
+    "track": 1, "lineage": 1, "stats": 1, "models": 1, "compare": 1, "synthetic": 1,
+    "vertex": 1,
+    "figures": 2, "exchange": 2, "report": 3, "pipeline": 3, "cli": 4, "__main__": 4,
+    "napari_plugin": 4,
 }
 
 
@@ -73,7 +76,10 @@ def imports(modules: dict[str, Path]) -> dict[str, set[str]]:
 
 def _floor(mod: str) -> int:
     parts = mod.split(".")
-    return FLOORS[parts[1] if len(parts) > 1 else ""]
+    key = parts[1] if len(parts) > 1 else ""
+    if key not in FLOORS:
+        raise SystemExit(f"import_graph.py: segtopo.{key} has no floor; add it to FLOORS")
+    return FLOORS[key]
 
 
 def _stage(mod: str) -> str:

@@ -6,8 +6,8 @@
 round trip keeps every interior cell's neighbours. The public names are re-exported by
 :mod:`segtopo.io`, which is where users find them.
 
-Imports: the ground floor (``segtopo._atomic``, ``segtopo._validate``); ``segtopo.io``'s
-frame reader inside :func:`read_tissue_analyzer` only (io imports this module).
+Imports: the ground floor (``segtopo._atomic``, ``segtopo._validate``) only; the reader of a
+folder, which needs io's frame reader, is :func:`segtopo.io.read_tissue_analyzer`.
 """
 
 from __future__ import annotations
@@ -335,33 +335,6 @@ def find_tissue_analyzer(folder) -> list[str]:
     ]
     return sorted(names, key=lambda s: [int(t) if t.isdigit() else t
                                         for t in re.split(r"(\d+)", s)])
-
-
-def read_tissue_analyzer(folder) -> np.ndarray:
-    """Read the hand-corrected skeleton of one Tissue Analyzer image folder as labels.
-
-    Parameters
-    ----------
-    folder : str or Path
-        ``<dir>/<name>/`` holding ``handCorrection.tif`` (or ``.png``).
-
-    Returns
-    -------
-    labels : (Y, X) ndarray of int32
-        See :func:`labels_from_skeleton`.
-    """
-    from segtopo.io import iter_frames
-
-    folder = Path(folder)
-    for n in _TA_NAMES:
-        f = folder / n
-        if f.is_file():
-            frame = next(iter_frames(f))
-            return labels_from_skeleton(frame, source=f)
-    raise InputError(
-        f"{folder}: no handCorrection.tif or handCorrection.png; a Tissue Analyzer folder has "
-        "one sub-folder per image holding its hand-corrected skeleton"
-    )
 
 
 def write_tissue_analyzer(folder, name: str, labels_or_skeleton, *, background: int = 0) -> Path:

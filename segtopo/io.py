@@ -27,10 +27,10 @@ import numpy as np
 
 from segtopo._atomic import write_tiff
 from segtopo._tissue_analyzer import (  # noqa: F401 (_pair_set: the tests' oracle)
+    _TA_NAMES,
     _pair_set,
     find_tissue_analyzer,
     labels_from_skeleton,
-    read_tissue_analyzer,
     skeleton_from_labels,
     write_tissue_analyzer,
 )
@@ -474,7 +474,7 @@ def _label_tiff_options(ndim: int, dtype, pixel_size, frame_interval) -> dict:
 
 
 def ome_label_metadata(axes: str, pixel_size, frame_interval, key: str) -> dict:
-    """tifffile ``metadata`` of an OME-TIFF label image: axes, pixel size, frame interval.
+    """The tifffile ``metadata`` of an OME-TIFF label image: axes, pixel size, frame interval.
 
     Its UUID is derived from ``key`` (what the file holds): tifffile draws a random one
     otherwise, and the same labels would not give the same bytes.
@@ -537,3 +537,28 @@ def write_label_frames(path, frames, *, n_frames: int, shape, pixel_size: float 
     with atomic_path(path) as tmp:
         tifffile.imwrite(tmp, pages(), shape=full, dtype=np.uint16, **kwargs)
     return Path(path)
+
+
+def read_tissue_analyzer(folder) -> np.ndarray:
+    """Read the hand-corrected skeleton of one Tissue Analyzer image folder as labels.
+
+    Parameters
+    ----------
+    folder : str or Path
+        ``<dir>/<name>/`` holding ``handCorrection.tif`` (or ``.png``).
+
+    Returns
+    -------
+    labels : (Y, X) ndarray of int32
+        See :func:`labels_from_skeleton`.
+    """
+    folder = Path(folder)
+    for n in _TA_NAMES:
+        f = folder / n
+        if f.is_file():
+            frame = next(iter_frames(f))
+            return labels_from_skeleton(frame, source=f)
+    raise InputError(
+        f"{folder}: no handCorrection.tif or handCorrection.png; a Tissue Analyzer folder has "
+        "one sub-folder per image holding its hand-corrected skeleton"
+    )

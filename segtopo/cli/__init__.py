@@ -21,21 +21,6 @@ from segtopo._validate import InputError
 _COMMAND_MODULES = ("images", "track", "model", "simulate", "run", "export", "view")
 
 
-@contextlib.contextmanager
-def about(path):
-    """Prefix user errors raised inside the block with the file they concern.
-
-    Stage functions work on arrays and do not know file names; the command line does.
-    """
-    try:
-        yield
-    except InputError as exc:
-        name = os.fspath(path)
-        if str(exc).startswith(name):
-            raise
-        raise InputError(f"{name}: {exc}") from None
-
-
 class _Parser(argparse.ArgumentParser):
     """argparse with exit code 2 and a one-line message for unknown options."""
 

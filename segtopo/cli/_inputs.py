@@ -8,6 +8,7 @@ stdout stays the command's result.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
@@ -133,3 +134,18 @@ def membrane_error(path, guess, command: str) -> InputError:
     return InputError(
         f"{os.fspath(path)}: looks like {guess.why}, not a label image; segment it first: "
         f"'segtopo segment {os.fspath(path)} -o labels.tif' (or --kind labels if it really is one)")
+
+
+@contextlib.contextmanager
+def about(path):
+    """Prefix user errors raised inside the block with the file they concern.
+
+    Stage functions work on arrays and do not know file names; the command line does.
+    """
+    try:
+        yield
+    except InputError as exc:
+        name = os.fspath(path)
+        if str(exc).startswith(name):
+            raise
+        raise InputError(f"{name}: {exc}") from None

@@ -73,7 +73,8 @@ def _segment(args: argparse.Namespace) -> int:
 
     from segtopo import io, segment
     from segtopo._progress import progress
-    from segtopo.cli import _inputs, about
+    from segtopo.cli import _inputs
+    from segtopo.cli._inputs import about
 
     cmd = "segment"
     _inputs.check_outputs(cmd, [args.output], [args.image, args.correction, args.mask])
