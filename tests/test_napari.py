@@ -84,6 +84,19 @@ def test_reader_gives_labels_as_on_disk_and_one_point_per_division(run_dir, mode
     np.testing.assert_array_equal(raw, tifffile.imread(SAMPLES / "timelapse" / "membrane.tif"))
 
 
+def test_reader_opens_labels_written_as_ome_zarr(run_dir, model, tmp_path):
+    pytest.importorskip("zarr", reason="zarr is not installed (the 'zarr' extra)")
+    out = tmp_path / "zarr_run"
+    movie = SAMPLES / "timelapse" / "membrane.tif"
+    assert main(["run", str(movie), "-o", str(out), "--quiet", "--workers", "1",
+                 "--labels-format", "zarr"]) == 0
+    assert (out / "labels.ome.zarr").is_dir() and not (out / "labels.tif").exists()
+    viewer = model()
+    viewer.open(str(out), plugin="segtopo")
+    np.testing.assert_array_equal(viewer.layers["labels"].data,
+                                  tifffile.imread(run_dir / "labels.tif"))
+
+
 def test_class_layer_colours_cells_by_class_dims_border_cells_and_draws_outlines(run_dir,
                                                                                  model):
     from segtopo.figures.images import POLYGON_COLORS

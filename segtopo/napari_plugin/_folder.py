@@ -22,6 +22,8 @@ from segtopo import _columns as C
 from segtopo._validate import InputError
 
 LABEL_FILE = "labels.tif"
+LABEL_ZARR = "labels.ome.zarr"
+"""What ``segtopo run --labels-format zarr`` writes instead of ``labels.tif``."""
 DIVISION_COLOR = (1.0, 0.0, 1.0, 1.0)
 """Face colour of a division point (magenta)."""
 UNCONFIRMED_COLOR = (0.6, 0.6, 0.6, 1.0)
@@ -34,9 +36,10 @@ def _natural(name: str):
 
 
 def is_stack_folder(folder: Path) -> bool:
-    """True when ``folder`` holds a stack's labels (``labels.tif`` or CTC ``mask*.tif``)."""
+    """True when ``folder`` holds a stack's labels (``labels.tif``, ``labels.ome.zarr`` or
+    CTC ``mask*.tif``)."""
     folder = Path(folder)
-    if (folder / LABEL_FILE).is_file():
+    if (folder / LABEL_FILE).is_file() or (folder / LABEL_ZARR).is_dir():
         return True
     return (folder / "tracks.csv").is_file() and any(_CTC_MASK.match(p.name)
                                                      for p in folder.iterdir())
@@ -59,7 +62,8 @@ def find_stacks(path) -> list[Path]:
     subs = sorted((p for p in path.iterdir() if p.is_dir() and is_stack_folder(p)),
                   key=lambda p: _natural(p.name))
     if not subs:
-        raise InputError(f"{path}: no labels.tif (or mask*.tif and tracks.csv) here or in its "
+        raise InputError(f"{path}: no labels.tif, labels.ome.zarr (or mask*.tif and tracks.csv) "
+                         "here or in its "
                          "sub-folders; give an output folder of 'segtopo run' or 'segtopo track'")
     return subs
 
@@ -71,6 +75,11 @@ def read_labels(folder: Path) -> np.ndarray:
     folder = Path(folder)
     if (folder / LABEL_FILE).is_file():
         return tifffile.imread(folder / LABEL_FILE)
+    if (folder / LABEL_ZARR).is_dir():
+        from segtopo import ngff
+
+        frames = list(ngff.iter_label_frames(folder / LABEL_ZARR))
+        return frames[0] if len(frames) == 1 else np.stack(frames)
     masks = sorted((p for p in folder.iterdir() if _CTC_MASK.match(p.name)),
                    key=lambda p: int(_CTC_MASK.match(p.name).group(1)))
     return np.stack([tifffile.imread(p) for p in masks])
