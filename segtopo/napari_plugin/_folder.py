@@ -36,8 +36,7 @@ def _natural(name: str):
 
 
 def is_stack_folder(folder: Path) -> bool:
-    """True when ``folder`` holds a stack's labels (``labels.tif``, ``labels.ome.zarr`` or
-    CTC ``mask*.tif``)."""
+    """True when ``folder`` holds a stack's labels (``labels.tif``, ``.ome.zarr``, CTC masks)."""
     folder = Path(folder)
     if (folder / LABEL_FILE).is_file() or (folder / LABEL_ZARR).is_dir():
         return True
