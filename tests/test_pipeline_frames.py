@@ -138,3 +138,70 @@ def test_a_batch_of_many_stacks_is_split_by_stack(tmp_path):
     text = pipeline.describe_plan(plan, workers=2)
     assert "3 stacks over 2 local workers, one stack per worker" in text
     assert "everything in this process" in pipeline.describe_plan(plan, workers=1)
+
+
+def test_tracking_given_frames_measured_apart_gives_the_same_result(tmp_path):
+    # the workers of a frame-parallel run make tracking's first step (measure_frame);
+    # the tracker links the measured frames as it would have measured them
+    from segtopo import track
+    from segtopo.track.tracker import measure_frame
+
+    labs = list(segment_stack(_movie()[0], cell_diameter=20))
+    direct = track.track(labs, pixel_size=0.5)
+    given = track.track([measure_frame(t, lab, pixel_size=0.5) for t, lab in enumerate(labs)],
+                        pixel_size=0.5)
+    for a, b in zip(direct, given, strict=True):
+        assert a.equals(b)
+    with pytest.raises(ValueError, match="measured frame 1 given as frame 0"):
+        track.track([measure_frame(1, labs[1]), measure_frame(0, labs[0])])
+
+
+def test_a_cached_segmentation_is_read_back_by_the_workers(movie, serial, tmp_path):
+    # frame-parallel with the labels cached: tracking and the cell tables read labels.tif
+    out = tmp_path / "out"
+    assert main(["run", str(movie), "-o", str(out), "--workers", "2", "--quiet"]) == 0
+    for name in ("cells.csv", "tracks.csv"):
+        (out / "movie" / name).unlink()  # their records are no longer valid: computed again
+    man = pipeline.run_batch(movie, out, workers=2, report=False).manifest
+    stages = next(iter(man["stacks"].values()))["stages"]
+    assert stages["segment"]["cached"] and not stages["topology"]["cached"]
+    assert not stages["track"]["cached"]
+    files = D.result_files(out)
+    assert [k for k in files if files[k] != serial[k]] == []
+
+
+def test_labels_written_again_feed_the_stages_from_the_file(movie, serial, tmp_path,
+                                                            monkeypatch):
+    # more labels than uint16 holds: the labels are written again as uint32, the stream
+    # to tracking and the cell tables is abandoned and they read the file instead
+    from segtopo.pipeline import runners as R
+
+    write = R._write_label_stack
+
+    def overflow_once(path, frames, *, dtype=np.uint16, **kw):
+        if dtype == np.uint16:
+            for _ in zip(range(3), frames, strict=False):
+                pass
+            raise R._LabelOverflow
+        return write(path, frames, dtype=dtype, **kw)
+
+    monkeypatch.setattr(R, "_write_label_stack", overflow_once)
+    res = pipeline.run_batch(movie, tmp_path / "out", workers=2, report=False)
+    assert res.exit_code == 0
+    files = D.result_files(tmp_path / "out")
+    assert tifffile.imread(tmp_path / "out" / "movie" / "labels.tif").dtype == np.uint32
+    assert [k for k in files if files[k] != serial[k]] == ["movie/labels.tif"]
+
+
+def test_a_failing_stage_fed_by_the_stream_fails_with_its_own_name(movie, tmp_path,
+                                                                   monkeypatch):
+    from segtopo import track
+
+    def broken(frames, *a, **kw):
+        next(iter(frames))
+        raise RuntimeError("tracking broke")
+
+    monkeypatch.setattr(track, "track_labels_to_dir", broken)
+    res = pipeline.run_batch(movie, tmp_path / "out", workers=2, report=False)
+    err = next(iter(res.manifest["stacks"].values()))["error"]
+    assert err == "track: RuntimeError: tracking broke"
