@@ -95,13 +95,44 @@ def to_zarr(tif: Path, store: Path) -> None:
                      dtype=info.dtype)
 
 
+def _schedstat_wait(pid: int) -> float:
+    """Seconds process ``pid`` has waited, runnable, for a CPU (Linux; 0 elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as fh:
+            return int(fh.read().split()[1]) / 1e9
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def _role(p, roles: dict) -> str:
+    """A short name of a process of the run's tree (``roles``: pid -> role of the others)."""
+    parent = roles.get(p.ppid(), ("", 0))[0]
+    if parent == "forkserver":  # the local workers are forked by the fork server
+        return "worker"
+    text = " ".join(p.cmdline())
+    for key, name in (("forkserver", "forkserver"), ("spawn_main", "worker"),
+                      ("resource_tracker", "tracker")):
+        if key in text:
+            return name
+    return "other"
+
+
 def run(movie: Path, out: Path, mode: str) -> dict:
-    """One ``segtopo run`` in a fresh process; its wall time and the tree's peak memory."""
+    """One ``segtopo run`` in a fresh process; its wall time and the tree's peak memory.
+
+    Also the CPU seconds of the main process and of the others (workers, the cluster's
+    processes), the seconds the main thread waited, runnable, for a CPU (time lost to other
+    load on the machine), and each process's own peak (``processes``: role and MiB, the
+    largest first), to see which process makes the tree's peak.
+    """
     import psutil
 
     proc = subprocess.Popen([sys.executable, "-c", _RUNNER, os.fspath(movie), os.fspath(out),
                              mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peak = [0]
+    cpu: dict = {}  # pid -> last CPU seconds seen
+    wait: dict = {}
+    own: dict = {}  # pid -> (role, peak rss)
     stop = threading.Event()
 
     def sample():
@@ -114,7 +145,15 @@ def run(movie: Path, out: Path, mode: str) -> dict:
             try:
                 for p in [root, *root.children(recursive=True)]:
                     try:
-                        total += p.memory_info().rss
+                        with p.oneshot():
+                            rss = p.memory_info().rss
+                            c = p.cpu_times()
+                        total += rss
+                        cpu[p.pid] = c.user + c.system
+                        wait[p.pid] = _schedstat_wait(p.pid)
+                        role = own[p.pid][0] if p.pid in own else (
+                            "main" if p.pid == root.pid else _role(p, own))
+                        own[p.pid] = (role, max(rss, own.get(p.pid, ("", 0))[1]))
                     except psutil.Error:
                         pass
             except psutil.Error:
@@ -130,7 +169,18 @@ def run(movie: Path, out: Path, mode: str) -> dict:
     if proc.returncode != 0:
         raise RuntimeError(f"{mode} on {movie.name} failed:\n{stderr[-3000:]}")
     seconds = json.loads(stdout.strip().splitlines()[-1])["seconds"]
-    return {"seconds": seconds, "peak_mib": peak[0] / 2**20}
+    return {"seconds": seconds, "peak_mib": peak[0] / 2**20,
+            "main_cpu_s": cpu.get(proc.pid, 0.0),
+            "other_cpu_s": sum(v for k, v in cpu.items() if k != proc.pid),
+            "main_cpu_wait_s": wait.get(proc.pid, 0.0),
+            "processes": " ".join(f"{r}:{m / 2**20:.0f}" for r, m in
+                                  sorted(own.values(), key=lambda v: -v[1]))}
+
+
+def _cpu_columns(res: dict) -> dict:
+    return {"main_cpu_s": round(res["main_cpu_s"], 2), "other_cpu_s": round(res["other_cpu_s"], 2),
+            "main_cpu_wait_s": round(res["main_cpu_wait_s"], 2),
+            "load_before": round(res["load_before"], 2), "processes_mib": res["processes"]}
 
 
 def stage_costs(frames, manifest: dict, n_frames: int) -> dict:
@@ -219,25 +269,36 @@ def main(argv=None) -> int:
         to_zarr(long_movie, tmp / "long.ome.zarr")
         print(f"movie: {args.frames} frames of {args.size} x {args.size} "
               f"({args.distinct} distinct), short: {args.frames // 10}", flush=True)
-        ref = cpu_ceiling()
-        load = os.getloadavg()[0]
-        print(f"reference: 2 processes / 1 on a CPU loop = {ref:.2f} x; load {load:.1f}",
-              flush=True)
+        refs, loads = [], []
         results: dict = {}
         for r in range(args.repeats):
+            # the reference right before the runs of each repeat (the load changes)
+            refs.append(cpu_ceiling())
+            loads.append(os.getloadavg()[0])
+            print(f"repeat {r}: reference, 2 processes / 1 on a CPU loop = {refs[-1]:.2f} x; "
+                  f"load {loads[-1]:.1f}", flush=True)
             for name, movie in (("long", long_movie), ("short", short_movie),
                                 ("long_zarr", tmp / "long.ome.zarr")):
                 for mode in (("1", "2", "dask") if name != "long_zarr" else ("2",)):
                     out = tmp / f"out_{name}_{mode}_{r}"
+                    load_run = os.getloadavg()[0]
                     res = run(movie, out, mode)
+                    res["ratio_repeat"] = r
                     key = (name, mode)
                     best = results.get(key)
                     if best is None or res["seconds"] < best["seconds"]:
-                        results[key] = {**res, "out": out}
+                        results[key] = {**res, "out": out, "load_before": load_run}
                     else:
                         best["peak_mib"] = max(best["peak_mib"], res["peak_mib"])
                     print(f"  {name:<9} workers={mode:<4} {res['seconds']:7.1f} s  "
-                          f"peak {res['peak_mib']:7.0f} MiB", flush=True)
+                          f"peak {res['peak_mib']:7.0f} MiB  CPU s main "
+                          f"{res['main_cpu_s']:.1f} others {res['other_cpu_s']:.1f}, main "
+                          f"waited {res['main_cpu_wait_s']:.1f} s for a CPU; load before "
+                          f"{load_run:.1f}; processes (MiB) {res['processes']}", flush=True)
+        refs.append(cpu_ceiling())
+        loads.append(os.getloadavg()[0])
+        ref, load = max(refs), float(np.mean(loads))
+        print(f"reference at the end: {refs[-1]:.2f} x, load {loads[-1]:.1f}", flush=True)
         for name in ("long", "short"):
             ref_files = files(results[(name, "1")]["out"])
             for mode in ("1", "2", "dask"):
@@ -248,7 +309,8 @@ def main(argv=None) -> int:
                              "seconds": round(res["seconds"], 2),
                              "speedup": round(results[(name, "1")]["seconds"] / res["seconds"], 3),
                              "peak_mib": round(res["peak_mib"], 1), "identical": same,
-                             "cpu_loop_reference": round(ref, 3), "load": round(load, 2)})
+                             "cpu_loop_reference": round(ref, 3), "load": round(load, 2),
+                             **_cpu_columns(res)})
         tif_tables = {k: v for k, v in files(results[("long", "1")]["out"]).items()
                       if k.endswith(".csv")}
         zarr_res = results[("long_zarr", "2")]
@@ -258,11 +320,15 @@ def main(argv=None) -> int:
                      "speedup": round(results[("long", "1")]["seconds"] / zarr_res["seconds"], 3),
                      "peak_mib": round(zarr_res["peak_mib"], 1),
                      "identical": tif_tables == zarr_tables,
-                     "cpu_loop_reference": round(ref, 3), "load": round(load, 2)})
+                     "cpu_loop_reference": round(ref, 3), "load": round(load, 2),
+                     **_cpu_columns(zarr_res)})
         man = json.loads((results[("long", "1")]["out"] / "manifest.json").read_text())
         costs = stage_costs(first, man, args.frames)
     table = pd.DataFrame(rows)
-    print(table.to_string(index=False))
+    print(table.drop(columns="processes_mib").to_string(index=False))
+    print(f"CPU-loop reference (2 processes / 1), before each repeat and at the end: "
+          + ", ".join(f"{v:.2f}" for v in refs) + "; load averages "
+          + ", ".join(f"{v:.1f}" for v in loads))
     mem = {m: table[(table.movie == "long") & (table.runner == m)].peak_mib.iloc[0]
            / table[(table.movie == "short") & (table.runner == m)].peak_mib.iloc[0]
            for m in ("1", "2", "dask")}

@@ -360,15 +360,18 @@ def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None
                      "frames); the temporal pass (mitotic daughters) here, in frame order "
                      "(sequential: its state reaches back over all frames); a stack with "
                      "one correction mask per frame in one window (its marks carry forward)")
-    lines.append(f"  topology  cell tables in chunks of {F.TABLE_CHUNK} frames on the workers, "
-                 "written here in frame order")
+    lines.append(f"  topology  cell tables in chunks of {F.TABLE_CHUNK} frames on the workers "
+                 "(with tracking's first step, measuring each frame), written here in frame "
+                 "order")
     rest = [st for st in ("cedh", "track", "sigma", "a_n", "figures")
             if any(st in plan.stages[s.name] for s in plan.stacks)]
     if rest:
         lines.append(f"  {', '.join(rest)} here, sequential (cheap beside segmentation; "
                      "tracking links frame t to t+1 in order)")
-    lines.append(f"  at most {F.IN_FLIGHT} tasks in flight per worker: memory does not grow "
-                 "with the number of frames")
+    lines.append("  pipelined: the labels go frame by frame to the cell tables and tracking "
+                 "as the temporal pass makes them, while the workers segment later frames")
+    lines.append(f"  at most {F.IN_FLIGHT} tasks in flight per worker and {F.QUEUE} frames "
+                 "queued per stage: memory does not grow with the number of frames")
     return "\n".join(lines)
 
 
