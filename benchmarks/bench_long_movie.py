@@ -25,8 +25,12 @@ the long movie stored as OME-Zarr (``--workers 2``). Printed and written to
   machine right now, and the load average;
 * per-frame cost of each stage (one worker): segmentation of one frame, the drift between
   two frames, the temporal pass as the serial run does it (drift included) and what is left
-  of it when the workers give the drift, a cell table (measured in this process on the first
-  frames), and each stage of the one-worker run (its manifest: ``run:<stage>``).
+  of it when the workers give the drift, a cell table, tracking's first step (measuring a
+  frame: on the workers in a frame-parallel run) and the rest of tracking (linking: in the
+  main process), all measured in this process on the first frames; and each stage of the
+  one-worker run (its manifest: ``run:<stage>``);
+* per run: CPU seconds of the main process and of the others, the seconds the main thread
+  waited, runnable, for a CPU (other load), and each process's own peak memory.
   ``--costs-only SIZE`` measures the first ones, and tracking, on 6 frames of SIZE x SIZE.
 """
 
@@ -204,9 +208,19 @@ def stage_costs(frames, manifest: dict, n_frames: int) -> dict:
     for t, lab in enumerate(labs):
         topology.cell_table(lab, frame=t)
     table = (time.perf_counter() - t0) / len(frames)
+    from segtopo import track
+    from segtopo.track.tracker import measure_frame
+
+    t0 = time.perf_counter()
+    measured = [measure_frame(t, lab) for t, lab in enumerate(labs)]
+    measure = (time.perf_counter() - t0) / len(frames)
+    t0 = time.perf_counter()
+    track.track(measured)
+    link = (time.perf_counter() - t0) / len(frames)
     out = {"segment_frame": seg, "drift_pair": drift, "temporal_pass_serial": temporal,
            "temporal_pass_given_drift": max(temporal - drift * (len(frames) - 1) / len(frames),
-                                            0.0), "cell_table": table}
+                                            0.0), "cell_table": table,
+           "track_measure": measure, "track_link": link}
     stages = next(iter(manifest["stacks"].values()))["stages"]
     for st in ("segment", "topology", "track", "sigma", "a_n", "cedh", "figures"):
         if st in stages:

@@ -36,6 +36,7 @@ number of workers (:func:`ordered`).
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -189,6 +190,26 @@ class Broadcast:
         return False
 
 
+def _one_opencv_thread() -> None:
+    """On a dask worker, OpenCV on one thread, as on the local workers.
+
+    The tasks are one per worker thread; OpenCV's own thread pool in each of them would
+    oversubscribe the cores (measured: the dask workers of the long-movie benchmark used
+    1.6 x the CPU time of the local ones). Nothing elsewhere (dask is then not imported,
+    or this is not one of its workers).
+    """
+    dist = sys.modules.get("distributed")
+    if dist is None:
+        return
+    try:
+        dist.get_worker()
+    except ValueError:
+        return
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
 def segment_window(task: dict) -> list[tuple]:
     """Segment the frames of one window; runs on a worker.
 
@@ -210,6 +231,7 @@ def segment_window(task: dict) -> list[tuple]:
     """
     from segtopo import segment as S
 
+    _one_opencv_thread()
     frames = task.get("frames")
     if frames is None:  # the worker reads its frames itself (an OME-Zarr store)
         from segtopo import ngff
@@ -261,6 +283,7 @@ def table_chunk(task: dict):
     from segtopo import topology as T
     from segtopo.pipeline.runners import _label_pages
 
+    _one_opencv_thread()
     tables, measured = [], []
     masks = task["masks"] or [None] * (task["stop"] - task["start"])
     labels = task.get("frames")

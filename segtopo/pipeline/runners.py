@@ -641,6 +641,7 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
     """
     from segtopo.pipeline import frames as F
 
+    F._one_opencv_thread()  # a stack on a dask worker (a batch of many stacks)
     t_start, cpu_start, wait_start = time.perf_counter(), time.process_time(), _cpu_wait()
     stack = Stack(**job["stack"])
     folder = Path(job["folder"])
