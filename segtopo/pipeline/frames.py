@@ -190,6 +190,21 @@ class Broadcast:
         return False
 
 
+def _same_table(task: dict, measure: dict) -> bool:
+    """Whether tracking's cell table of a frame is the cell table asked for (no mask).
+
+    Both are ``topology.cell_table`` of the frame; the same table when the options are
+    the same (topology's only ``background`` and ``min_contact``, whole numbers, as tracking
+    takes them; the same pixel size).
+    """
+    opts = task["options"]
+    return (set(opts) <= {"background", "min_contact"}
+            and all(type(v) is int for v in opts.values())
+            and opts.get("background", 0) == measure["background"]
+            and opts.get("min_contact", 1) == measure["min_contact"]
+            and task["pixel_size"] == measure["pixel_size"])
+
+
 def _one_opencv_thread() -> None:
     """On a dask worker, OpenCV on one thread, as on the local workers.
 
@@ -289,14 +304,19 @@ def table_chunk(task: dict):
     labels = task.get("frames")
     if labels is None:
         labels = _label_pages(task["labels"], task["start"], task["stop"])
+    measure = task.get("measure")
+    shared = measure is not None and task["masks"] is None and _same_table(task, measure)
     for t, lab, m in zip(range(task["start"], task["stop"]), labels, masks, strict=True):
         lab = np.asarray(lab).astype(np.int32, copy=False)
+        if measure is not None:
+            from segtopo.track.tracker import measure_frame
+
+            measured.append(measure_frame(t, lab, **measure))
+        if shared:  # the table tracking measured is this one: not computed twice
+            tables.append(measured[-1].cells.copy())
+            continue
         tables.append(T.cell_table(lab, frame=t, pixel_size=task["pixel_size"],
                                    mask=None if m is None else np.asarray(m) != 0,
                                    **task["options"]))
-        if task.get("measure") is not None:
-            from segtopo.track.tracker import measure_frame
-
-            measured.append(measure_frame(t, lab, **task["measure"]))
     table = pd.concat(tables, ignore_index=True)
     return table if task.get("measure") is None else (table, measured)
