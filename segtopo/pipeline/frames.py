@@ -35,6 +35,7 @@ number of workers (:func:`ordered`).
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import sys
 import threading
@@ -205,16 +206,23 @@ def _same_table(task: dict, measure: dict) -> bool:
             and task["pixel_size"] == measure["pixel_size"])
 
 
-def _one_opencv_thread() -> None:
-    """On a dask worker, OpenCV on one thread, as on the local workers.
+_DASK_READY: list = []
 
-    The tasks are one per worker thread; OpenCV's own thread pool in each of them would
-    oversubscribe the cores (measured: the dask workers of the long-movie benchmark used
-    1.6 x the CPU time of the local ones). Nothing elsewhere (dask is then not imported,
-    or this is not one of its workers).
+
+def _one_opencv_thread() -> None:
+    """On a dask worker: OpenCV on one thread, and large arrays from the heap, once.
+
+    As on the local workers: the tasks are one per worker thread, so OpenCV's own thread
+    pool in each would oversubscribe the cores. And dask starts its workers with
+    ``MALLOC_TRIM_THRESHOLD_=65536``, which turns off glibc's adaptive mmap threshold: every
+    array of 128 KiB or more is then mapped and unmapped afresh, its pages faulted in and
+    zeroed each time; the task threads of the long-movie benchmark took 1.5-2 x the CPU time
+    of the local workers' for the same frames. The mmap threshold is set to 32 MiB here
+    (``mallopt``; memory is still returned to the system when freed at the heap's top).
+    Nothing elsewhere (dask not imported, or this is not one of its workers).
     """
     dist = sys.modules.get("distributed")
-    if dist is None:
+    if dist is None or _DASK_READY:
         return
     try:
         dist.get_worker()
@@ -223,6 +231,11 @@ def _one_opencv_thread() -> None:
     import cv2
 
     cv2.setNumThreads(1)
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD
+    _DASK_READY.append(True)
 
 
 def segment_window(task: dict) -> list[tuple]:
