@@ -348,6 +348,23 @@ def main(argv=None) -> int:
            for m in ("1", "2", "dask")}
     print("peak memory, long / short movie (10 x the frames): "
           + ", ".join(f"{m}: {v:.2f} x" for m, v in mem.items()))
+    extra = args.frames - args.frames // 10
+    per_frame = {}
+    for m in ("1", "2", "dask"):
+        lo, sh = (table[(table.movie == n) & (table.runner == m)].iloc[0]
+                  for n in ("long", "short"))
+        per_frame[m] = ((lo.main_cpu_s - sh.main_cpu_s) / extra,
+                        (lo.other_cpu_s - sh.other_cpu_s) / extra)
+    # CPU seconds a frame costs (the long movie's minus the short one's, over the frames
+    # between them: start-up and the fixed costs cancel); on two idle cores a 2-worker run
+    # takes at least (main + others) / 2 per frame, and at least main
+    print("CPU seconds per frame (long minus short movie): "
+          + ", ".join(f"{m}: main {a:.3f} + others {b:.3f}" for m, (a, b) in per_frame.items()))
+    one = sum(per_frame["1"])
+    print("so on two idle cores, per frame, 2 workers >= "
+          f"{max(sum(per_frame['2']) / 2, per_frame['2'][0]):.3f} s against "
+          f"{one:.3f} s for 1: at most "
+          f"{one / max(sum(per_frame['2']) / 2, per_frame['2'][0]):.2f} x from the frames")
     print("seconds per frame (one worker): "
           + ", ".join(f"{k} {v:.3f}" for k, v in costs.items()))
     RESULTS.mkdir(exist_ok=True)
