@@ -177,6 +177,7 @@ def run(movie: Path, out: Path, mode: str) -> dict:
             "main_cpu_s": cpu.get(proc.pid, 0.0),
             "other_cpu_s": sum(v for k, v in cpu.items() if k != proc.pid),
             "main_cpu_wait_s": wait.get(proc.pid, 0.0),
+            "others_cpu_wait_s": sum(v for k, v in wait.items() if k != proc.pid),
             "processes": " ".join(f"{r}:{m / 2**20:.0f}" for r, m in
                                   sorted(own.values(), key=lambda v: -v[1]))}
 
@@ -184,6 +185,7 @@ def run(movie: Path, out: Path, mode: str) -> dict:
 def _cpu_columns(res: dict) -> dict:
     return {"main_cpu_s": round(res["main_cpu_s"], 2), "other_cpu_s": round(res["other_cpu_s"], 2),
             "main_cpu_wait_s": round(res["main_cpu_wait_s"], 2),
+            "others_cpu_wait_s": round(res["others_cpu_wait_s"], 2),
             "load_before": round(res["load_before"], 2), "processes_mib": res["processes"]}
 
 
@@ -307,7 +309,8 @@ def main(argv=None) -> int:
                     print(f"  {name:<9} workers={mode:<4} {res['seconds']:7.1f} s  "
                           f"peak {res['peak_mib']:7.0f} MiB  CPU s main "
                           f"{res['main_cpu_s']:.1f} others {res['other_cpu_s']:.1f}, main "
-                          f"waited {res['main_cpu_wait_s']:.1f} s for a CPU; load before "
+                          f"waited {res['main_cpu_wait_s']:.1f} s for a CPU (the others' main "
+                          f"threads {res['others_cpu_wait_s']:.1f} s); load before "
                           f"{load_run:.1f}; processes (MiB) {res['processes']}", flush=True)
         refs.append(cpu_ceiling())
         loads.append(os.getloadavg()[0])
@@ -340,7 +343,7 @@ def main(argv=None) -> int:
         costs = stage_costs(first, man, args.frames)
     table = pd.DataFrame(rows)
     print(table.drop(columns="processes_mib").to_string(index=False))
-    print(f"CPU-loop reference (2 processes / 1), before each repeat and at the end: "
+    print("CPU-loop reference (2 processes / 1), before each repeat and at the end: "
           + ", ".join(f"{v:.2f}" for v in refs) + "; load averages "
           + ", ".join(f"{v:.1f}" for v in loads))
     mem = {m: table[(table.movie == "long") & (table.runner == m)].peak_mib.iloc[0]

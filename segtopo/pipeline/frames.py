@@ -172,12 +172,15 @@ class Broadcast:
                     continue
 
     def put(self, frame) -> None:
+        """Give ``frame`` to every listener still reading."""
         self._send(frame)
 
     def close(self) -> None:
+        """End the stream: the listeners' iterators stop."""
         self._send(_END)
 
     def abandon(self) -> None:
+        """End the stream with :class:`Abandoned` raised in the listeners' iterators."""
         self._send(Abandoned("the labels stream was abandoned"))
 
     def __enter__(self):
