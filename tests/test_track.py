@@ -320,6 +320,55 @@ def test_t1_loss_just_before_a_division_is_confirmed_through_the_daughters():
     assert t1.to_dict("records") == [{"frame": 2, "track_a": 1, "track_b": 4, "kind": "lost"}]
 
 
+def _contact_tables(contacts):
+    """tracks + pairs (with ``contact``) for cells 1..4; contacts[t] = {(a, b): px}."""
+    tracks, _ = _t1_tables([set()] * len(contacts))
+    pairs = pd.DataFrame([(t, a, b, c) for t, s in enumerate(contacts)
+                          for (a, b), c in sorted(s.items()) if c > 0],
+                         columns=["frame", "track_a", "track_b", "contact"])
+    return tracks, pairs
+
+
+def test_t1_both_halves_of_an_exchange_are_dated_at_the_middle_of_the_vertex():
+    # (1, 4) is lost at frame 2, (2, 3) gained at frame 4; 1 and 4 each touch 2 and 3
+    ring = {(1, 2), (1, 3), (2, 4), (3, 4)}
+    states = [ring | {(1, 4)}] * 2 + [ring] * 2 + [ring | {(2, 3)}] * 3
+    tracks, pairs = _t1_tables(states)
+    t1 = find_t1(tracks, pairs, persistence=2)
+    assert t1.to_dict("records") == [
+        {"frame": 3, "track_a": 1, "track_b": 4, "kind": "lost"},
+        {"frame": 3, "track_a": 2, "track_b": 3, "kind": "gained"},
+    ]
+    # more than 4 frames apart: two events, each at its own frame
+    states = [ring | {(1, 4)}] * 2 + [ring] * 5 + [ring | {(2, 3)}] * 3
+    t1 = find_t1(*_t1_tables(states), persistence=2)
+    assert t1[["frame", "kind"]].to_dict("records") == [
+        {"frame": 2, "kind": "lost"}, {"frame": 7, "kind": "gained"}]
+    # a loss and a gain of cells that do not form a quartet are not paired
+    other = [{(1, 2), (1, 4), (3, 5)}] * 2 + [{(1, 2), (3, 5)}] * 2 + [{(1, 2), (3, 5), (2, 3)}] * 3
+    tracks, pairs = _t1_tables(other, extra_tracks=[(t, 5, 0) for t in range(7)])
+    t1 = find_t1(tracks, pairs, persistence=2)
+    assert t1[["frame", "kind"]].to_dict("records") == [
+        {"frame": 2, "kind": "lost"}, {"frame": 4, "kind": "gained"}]
+
+
+def test_t1_min_edge_ignores_a_blinking_short_contact_and_dates_a_gain_early():
+    blink = [0, 0, 1, 0, 2, 0, 0]
+    tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in blink])
+    assert len(find_t1(tracks, pairs, persistence=1)) == 4
+    assert len(find_t1(tracks, pairs, persistence=1, min_edge=3)) == 0
+    grow = [0, 0, 1, 2, 4, 5, 5]
+    tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in grow])
+    assert find_t1(tracks, pairs, persistence=2, min_edge=3).to_dict("records") == [
+        {"frame": 2, "track_a": 1, "track_b": 3, "kind": "gained"}]
+    shrink = [6, 4, 2, 1, 0, 0, 0]
+    tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in shrink])
+    assert find_t1(tracks, pairs, persistence=2, min_edge=3).to_dict("records") == [
+        {"frame": 4, "track_a": 1, "track_b": 3, "kind": "lost"}]
+    with pytest.raises(InputError, match="min_edge must be a whole number of pixels"):
+        find_t1(tracks, pairs, min_edge=0)
+
+
 def test_t1_on_synthetic_tissue_agrees_with_truth_within_a_frame(movie, tracked):
     mp = movie.tracks[["frame", "label", "track_id"]].merge(
         tracked.tracks[["frame", "label", "track_id"]], on=["frame", "label"],

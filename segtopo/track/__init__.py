@@ -49,7 +49,9 @@ changes between two cells that both continue, undivided, from t to t+1 are event
 division is never counted as a neighbour exchange. A change must persist for
 ``persistence`` frames (the flicker of a short edge is not counted); for that check a
 mother that divides is represented by its daughters (a pair's state after the division is
-"in contact with either daughter").
+"in contact with either daughter"). The loss of (a, b) and the gain of (c, d) of one
+exchange (within 4 frames, a and b each touching c and d) are both dated at the middle of
+the four-fold vertex: a label image loses the old edge early and shows the new one late.
 
 Streaming
 ---------

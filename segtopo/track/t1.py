@@ -12,6 +12,9 @@ import pandas as pd
 from segtopo import _columns as C
 from segtopo._validate import InputError
 
+MIN_EDGE = 1
+_QUARTET_WINDOW = 4  # frames between the loss and the gain of one exchange, at most
+
 
 def _check_persistence(persistence) -> int:
     try:
@@ -24,7 +27,14 @@ def _check_persistence(persistence) -> int:
     return k
 
 
-def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2) -> pd.DataFrame:
+def _check_min_edge(min_edge) -> int:
+    if isinstance(min_edge, bool) or not isinstance(min_edge, (int, np.integer)) or min_edge < 1:
+        raise InputError(f"min_edge must be a whole number of pixels >= 1, got {min_edge!r}")
+    return int(min_edge)
+
+
+def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
+            min_edge: int = MIN_EDGE) -> pd.DataFrame:
     """Neighbour changes (T1 transitions) between tracked cells that do not divide.
 
     Parameters
@@ -33,22 +43,33 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2) 
         ``frame``, ``track_id``, ``parent_track_id`` (daughters carry new ids whose parent
         is the mother, the CTC convention), e.g. ``track(...).tracks``.
     pairs : DataFrame
-        Neighbour pairs per frame in track ids: ``frame``, ``track_a``, ``track_b``.
+        Neighbour pairs per frame in track ids: ``frame``, ``track_a``, ``track_b`` and,
+        optionally, ``contact`` (pixels, as :func:`segtopo.topology.neighbor_pairs`).
     persistence : int
         A change counts when the new state holds in ``persistence`` consecutive observed
         frames (1 = every change counts). A change back before that (flicker) cancels it;
         changes in the last ``persistence - 1`` frames of a pair's observation cannot be
         confirmed and are not counted. After a division, the mother is represented by its
-        daughters for this check (one generation).
+        daughters for this check.
+    min_edge : int
+        Hysteresis on the contact length (needs ``contact``): a pair has an edge from
+        ``min_edge`` px of contact on and none at 0; a shorter contact keeps the last state,
+        and a gain is dated from the first frame of the contact that grew into the edge.
+        1 (the default, chosen by ``benchmarks/bench_t1.py``) = every contact is an edge.
 
     Returns
     -------
     t1 : DataFrame
-        Columns ``frame`` (first frame of the new state), ``track_a`` < ``track_b``,
-        ``kind`` (``"gained"`` or ``"lost"``). Events are only recorded where both cells
-        exist, undivided, in ``frame - 1`` and ``frame``. Sorted by frame, track_a, track_b.
+        Columns ``frame``, ``track_a`` < ``track_b``, ``kind`` (``"gained"`` or ``"lost"``).
+        ``frame`` is the first frame of the new state, except for the two halves of one
+        exchange: when the loss of (a, b) is followed within 4 frames by the gain of (c, d)
+        and a and b each touch c and d, both are dated at the middle of the interval
+        (rounded up), since a label image loses the old edge early and shows the new one
+        late. Events are only recorded where both cells exist, undivided, in ``frame - 1``
+        and ``frame``. Sorted by frame, track_a, track_b.
     """
     k = _check_persistence(persistence)
+    L = _check_min_edge(min_edge)
     empty = pd.DataFrame({C.FRAME: pd.Series(dtype=np.int64),
                           "track_a": pd.Series(dtype=np.int64),
                           "track_b": pd.Series(dtype=np.int64),
@@ -68,16 +89,17 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2) 
     is_daughter = (par > 0) & par.isin(last.index)
     dau = par[is_daughter]
     dau = dau[first.loc[dau.index].to_numpy() == last.loc[dau.to_numpy()].to_numpy() + 1]
-    top = int(tr[C.TRACK_ID].max()) + 1
+    top = int(max(tr[C.TRACK_ID].max(), pairs["track_b"].max(), pairs["track_a"].max())) + 1
     rep = np.zeros(top, np.int64)  # daughter -> mother
     rep[dau.index.to_numpy()] = dau.to_numpy()
     mother_last = np.zeros(top, np.int64)
     mother_last[dau.index.to_numpy()] = last.loc[dau.to_numpy()].to_numpy()
+    carry = k  # the mother is carried by her daughters over the frames a change must hold
 
-    # presence: native rows, plus mother rows carried by daughters for k frames
+    # presence: native rows, plus mother rows carried by daughters
     f = tr[C.FRAME].to_numpy()
     tid = tr[C.TRACK_ID].to_numpy()
-    carried = (rep[tid] > 0) & (f <= mother_last[tid] + k)
+    carried = (rep[tid] > 0) & (f <= mother_last[tid] + carry)
     pres = pd.DataFrame({C.FRAME: np.concatenate([f, f[carried]]),
                          C.TRACK_ID: np.concatenate([tid, rep[tid[carried]]]),
                          "native": np.concatenate([np.ones(f.size, bool),
@@ -87,17 +109,27 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2) 
     pf = pairs[C.FRAME].to_numpy(np.int64)
     pa = pairs["track_a"].to_numpy(np.int64)
     pb = pairs["track_b"].to_numpy(np.int64)
+    # without contact lengths every listed pair has an edge
+    pc = (pairs[C.CONTACT].to_numpy(np.int64) if C.CONTACT in pairs.columns
+          else np.full(pf.size, L, np.int64))
     lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
     ever = np.unique(lo * top + hi)
-    # states, with daughters mapped onto their mother (within k frames of the division)
-    ma = np.where((rep[lo] > 0) & (pf <= mother_last[lo] + k), rep[lo], lo)
-    mb = np.where((rep[hi] > 0) & (pf <= mother_last[hi] + k), rep[hi], hi)
-    st_frames, st_codes = [pf], [lo * top + hi]
+    # contacts, with daughters mapped onto their mother (the longest contact of the forms)
+    ma = np.where((rep[lo] > 0) & (pf <= mother_last[lo] + carry), rep[lo], lo)
+    mb = np.where((rep[hi] > 0) & (pf <= mother_last[hi] + carry), rep[hi], hi)
+    st_frames, st_codes, st_contact = [pf], [lo * top + hi], [pc]
     for x, y in ((ma, hi), (lo, mb), (ma, mb)):
         ok = x != y
         st_frames.append(pf[ok])
         st_codes.append(np.minimum(x, y)[ok] * top + np.maximum(x, y)[ok])
-    state_keys = np.unique(np.concatenate(st_frames) * (top * top) + np.concatenate(st_codes))
+        st_contact.append(pc[ok])
+    skey = np.concatenate(st_frames) * (top * top) + np.concatenate(st_codes)
+    scon = np.concatenate(st_contact)
+    order = np.lexsort((-scon, skey))
+    skey, scon = skey[order], scon[order]
+    firsts = np.ones(skey.size, bool)
+    firsts[1:] = skey[1:] != skey[:-1]
+    skey, scon = skey[firsts], scon[firsts]
 
     # series: every ever-pair at every frame where both cells are present
     ev = pd.DataFrame({"a": ever // top, "b": ever % top, "code": ever})
@@ -109,33 +141,90 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2) 
     frame = s[C.FRAME].to_numpy()
     native = (s["na"] & s["nb"]).to_numpy()
     key = frame * (top * top) + code
-    pos = np.searchsorted(state_keys, key)
-    state = (pos < state_keys.size) & (state_keys[np.minimum(pos, state_keys.size - 1)] == key)
-    # runs of equal state within a pair
-    new_run = np.ones(code.size, bool)
-    new_run[1:] = (code[1:] != code[:-1]) | (state[1:] != state[:-1])
-    first_of_pair = np.ones(code.size, bool)
+    pos = np.minimum(np.searchsorted(skey, key), max(skey.size - 1, 0))
+    contact = np.where(skey[pos] == key, scon[pos], 0)
+    n = code.size
+    first_of_pair = np.ones(n, bool)
     first_of_pair[1:] = code[1:] != code[:-1]
-    run_id = np.cumsum(new_run) - 1
+    # hysteresis: an edge (contact >= L) or none (0); a short contact keeps the last state
+    definite = np.where(contact >= L, 1, np.where(contact == 0, -1, 0))
+    idx = np.where(definite != 0, np.arange(n), -1)
+    pair_start = np.maximum.accumulate(np.where(first_of_pair, np.arange(n), 0))
+    last_def = np.maximum.accumulate(idx)
+    held = np.where(last_def >= pair_start, definite[np.maximum(last_def, 0)], 0)
+    # runs of the held state within a pair (the undecided start of a pair is its own run)
+    new_run = first_of_pair.copy()
+    new_run[1:] |= held[1:] != held[:-1]
     starts = np.flatnonzero(new_run)
-    length = np.bincount(run_id)
-    run_code, run_state, run_frame = code[starts], state[starts], frame[starts]
-    run_first = first_of_pair[starts]
-    # a transition into a run is countable when both cells exist natively on both sides
-    ok_tr = np.zeros(starts.size, bool)
-    s1 = starts[starts > 0]
-    ok_tr[starts > 0] = (native[s1] & native[s1 - 1] & (frame[s1] == frame[s1 - 1] + 1)
-                         & (code[s1] == code[s1 - 1]))
-    confirmed = run_first | (length >= k)
-    idx = np.flatnonzero(confirmed)
-    c_code, c_state, c_frame, c_ok = run_code[idx], run_state[idx], run_frame[idx], ok_tr[idx]
-    change = np.zeros(idx.size, bool)
+    # a gain is dated from the first frame of the contact that grew into the edge
+    touching = contact > 0
+    stretch = np.where(~touching | first_of_pair, np.arange(n), 0)
+    stretch_start = np.maximum.accumulate(stretch)
+    stretch_start = np.where(touching[stretch_start], stretch_start, stretch_start + 1)
+    run_state = held[starts]
+    date = np.where(run_state > 0, np.maximum(stretch_start[starts], pair_start[starts]), starts)
+    date = np.where(first_of_pair[starts], starts, np.minimum(date, starts))
+    ends = np.append(starts[1:], n)
+    length = ends - date
+    # every change whose new state holds k frames counts; undecided runs never do
+    confirmed = (run_state != 0) & (first_of_pair[starts] | (length >= k))
+    keep = np.flatnonzero(confirmed)
+    c_code, c_state = code[starts[keep]], run_state[keep]
+    change = np.zeros(keep.size, bool)
     change[1:] = (c_code[1:] == c_code[:-1]) & (c_state[1:] != c_state[:-1])
-    evt = change & c_ok
+    d = date[keep]
+    ok = (d > 0) & native[d] & native[np.maximum(d - 1, 0)] \
+        & (frame[d] == frame[np.maximum(d - 1, 0)] + 1) & ~first_of_pair[d]
+    evt = change & ok
     if not evt.any():
         return empty
-    out = pd.DataFrame({C.FRAME: c_frame[evt].astype(np.int64),
+    out = pd.DataFrame({C.FRAME: frame[d[evt]].astype(np.int64),
                         "track_a": (c_code[evt] // top).astype(np.int64),
                         "track_b": (c_code[evt] % top).astype(np.int64),
-                        "kind": np.where(c_state[evt], "gained", "lost").astype(object)})
+                        "kind": np.where(c_state[evt] > 0, "gained", "lost").astype(object)})
+    out = _date_exchanges(out, pf, lo * top + hi, top)
     return out.sort_values([C.FRAME, "track_a", "track_b"], ignore_index=True)
+
+
+def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top) -> pd.DataFrame:
+    """Date both halves of an exchange at the middle of its four-fold vertex.
+
+    In a label image the old edge vanishes while it is still about a pixel long, and the
+    new one shows only once it is 1-2 px long: the loss of (a, b) is seen early, the gain
+    of (c, d) late. When a gain follows a loss within ``_QUARTET_WINDOW`` frames and the
+    four cells form the quartet of a T1 (a and b each touch c and d in the frame of the
+    gain), both are dated at the middle of the interval.
+    """
+    gain = events[events["kind"] == "gained"].reset_index()
+    loss = events[events["kind"] == "lost"].reset_index()
+    if gain.empty or loss.empty:
+        return events
+    # every loss with every gain of the same or one of the next _QUARTET_WINDOW frames
+    cand = pd.concat([gain.merge(loss.assign(**{C.FRAME: loss[C.FRAME] + dt}), on=C.FRAME,
+                                 suffixes=("_g", "_l")).assign(dt=dt)
+                      for dt in range(_QUARTET_WINDOW + 1)], ignore_index=True)
+    if cand.empty:
+        return events
+    cand[C.FRAME + "_g"] = cand[C.FRAME]
+    cand[C.FRAME + "_l"] = cand[C.FRAME] - cand["dt"]
+    a, b = cand["track_a_l"].to_numpy(), cand["track_b_l"].to_numpy()
+    c, d = cand["track_a_g"].to_numpy(), cand["track_b_g"].to_numpy()
+    fg = cand[C.FRAME + "_g"].to_numpy()
+    disjoint = (a != c) & (a != d) & (b != c) & (b != d)
+    known = np.unique(pair_frame * (top * top) + pair_code)
+
+    def touch(x, y):
+        key = fg * (top * top) + np.minimum(x, y) * top + np.maximum(x, y)
+        pos = np.minimum(np.searchsorted(known, key), known.size - 1)
+        return known[pos] == key
+
+    quartet = disjoint & touch(a, c) & touch(a, d) & touch(b, c) & touch(b, d)
+    cand = cand[quartet]
+    # one loss per gain and one gain per loss, the closest in time first
+    cand = cand.sort_values(["dt", "index_g", "index_l"], kind="stable")
+    cand = cand.drop_duplicates("index_g").drop_duplicates("index_l")
+    mid = (cand[C.FRAME + "_l"] + cand[C.FRAME + "_g"] + 1) // 2
+    out = events.copy()
+    out.loc[cand["index_g"].to_numpy(), C.FRAME] = mid.to_numpy()
+    out.loc[cand["index_l"].to_numpy(), C.FRAME] = mid.to_numpy()
+    return out
