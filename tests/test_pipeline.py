@@ -429,7 +429,7 @@ def test_two_workers_give_the_same_bytes_as_one(tmp_path, batch8, reference):
 def test_dask_local_cluster_gives_the_same_bytes(tmp_path, batch8, reference):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address=":0") as cluster:
         res = pipeline.run_batch(batch8, tmp_path / "out", scheduler=cluster.scheduler_address)
     assert res.exit_code == 0
     assert res.manifest["scheduler"].startswith("dask.distributed scheduler tcp://")
