@@ -17,8 +17,9 @@ both), pooled over the seeds:
 
 * ``f1``: cell F1, one-to-one matches at IoU > 0.5; true cells smaller than a quarter of
   the median true cell (slivers of cells outside the view, 1-3 px deep) are not scored, and
-  neither is a predicted cell matching one or lying mostly on them; ``f1_edge`` / ``f1_inner``: the same for
-  true cells whose centroid lies within one diameter of the image edge / further in;
+  neither is a predicted cell matching one or lying mostly on them; ``f1_edge`` /
+  ``f1_inner``: the same for true cells whose centroid lies within one diameter of the
+  image edge / further in;
 * ``exact``: interior true cells (not cut by the edge) whose matched cell has the true
   number of neighbours; ``exact_unflagged``: the same over the cells whose matched cell is
   not flagged ``ambiguous_vertex`` (unmatched cells count as misses); ``flagged``: the share
@@ -47,7 +48,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from segtopo import segment as seg
-from segtopo import stats, synthetic, topology
+from segtopo import synthetic, topology
 from segtopo._atomic import write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -178,6 +179,7 @@ class Condition:
     illumination: float = 0.3
     membrane_variation: float = 0.2
     dtype: str = "uint16"
+    junction_gain: tuple | None = None  # per-junction brightness factor range (render_membrane)
     mixture: dict | None = None
     post: tuple = field(default_factory=tuple)  # "gain", "posterise", "puncta"
 
@@ -192,7 +194,7 @@ class Condition:
         img = synthetic.render_membrane(
             truth.labels, noise=self.noise, blur_sigma=self.blur,
             illumination=self.illumination, membrane_variation=self.membrane_variation,
-            seed=seed, dtype=self.dtype)
+            seed=seed, dtype=self.dtype, junction_gain=self.junction_gain)
         for step in self.post:
             if step == "gain":
                 img = gain_field(img, seed)
@@ -222,6 +224,8 @@ def conditions() -> list[Condition]:
                     illumination=0.5, dtype="uint8"),
           Condition("foreign_like", "composite", diameter=26, noise=1 / 8, illumination=0.5,
                     membrane_variation=0.5),
+          Condition("foreign_per_edge", "composite", diameter=26, noise=1 / 8, illumination=0.5,
+                    junction_gain=(0.5, 1.5)),
           Condition("embryo_like", "composite", diameter=22, blur=1.5, illumination=0.4)]
     return c
 
@@ -312,7 +316,8 @@ def score(pred, truth: Truth, diameter) -> dict:
     out.update(
         interior=int(lab.size), exact=int(right.sum()), flagged=int(flagged.sum()),
         exact_unflagged=int((right & ~flagged).sum()), unflagged=int((~flagged).sum()),
-        exact_edge=int((right & ~flagged & edge).sum()), unflagged_edge=int((~flagged & edge).sum()),
+        exact_edge=int((right & ~flagged & edge).sum()),
+        unflagged_edge=int((~flagged & edge).sum()),
     )
     ours = cells[~cells.is_border].n_neighbors.to_numpy()
     true = truth.n_neighbors[lab]

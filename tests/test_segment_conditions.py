@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 from scipy import ndimage as ndi
+from test_segment import matched
 
 from segtopo import segment as seg
 from segtopo import synthetic
 from segtopo.segment.frame import _smoothing_rel
 from segtopo.segment.watershed import _contrast_to_noise
-from test_segment import matched
 
 
 def f1(pred, truth):
@@ -48,3 +48,39 @@ def test_noisy_8bit_small_cells_beat_the_naive_watershed(monkeypatch):
     assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels) + 0.02
     monkeypatch.setattr("segtopo.segment.frame._SMOOTH_REL_NOISY", 12)
     assert ours > f1(seg.segment(image), t.labels) + 0.02
+
+
+def test_two_cells_make_a_pinched_union_and_two_halves_a_convex_one():
+    """The merge step's shape test: the union of two neighbouring hexagons is pinched at
+    the two vertices where their membrane ends; the two halves of one hexagon are not."""
+    from segtopo.segment.watershed import _convex_unions
+
+    lab = synthetic.hexagonal_tissue((160, 200), cell_diameter=30, membrane=False).labels
+    lab = lab.astype(np.int32)
+    a = int(lab[80, 100])
+    ys, xs = np.nonzero(lab == a)
+    b = int(lab[80, xs.max() + 2])  # the neighbour to the right
+    assert b not in (0, a)
+    halves = lab.copy()
+    top = int(lab.max()) + 1
+    halves[(lab == a) & (np.indices(lab.shape)[1] > xs.mean())] = top
+    got = _convex_unions(halves, np.array([a, a]), np.array([b, top]))
+    assert got.tolist() == [False, True]
+
+
+def test_a_dim_stretch_of_membrane_keeps_its_two_cells(monkeypatch):
+    """Membranes whose brightness falls to 0.2-0.5 x along stretches of a third of a cell
+    (26-px cells, SNR 8, illumination -50 %): the weak-boundary merge used to join the two
+    cells of a dim stretch (measured F1 0.827 here, every true cell scored); with the
+    convex-union test it keeps them (0.912), while noise splits of one cell still merge
+    (family benchmark, README)."""
+    from segtopo.segment import watershed
+
+    t = synthetic.voronoi_tissue((260, 312), cell_diameter=26, seed=1)
+    image = synthetic.render_membrane(t.labels, noise=1 / 8, illumination=0.5,
+                                      membrane_variation=0.5, seed=1)
+    ours = f1(seg.segment(image), t.labels)
+    assert ours >= 0.9
+    monkeypatch.setattr(watershed, "_CONVEX_UNION", 0.0)  # every weak boundary merges
+    monkeypatch.setattr(watershed, "_CONVEX_SLACK", 1.0)
+    assert ours > f1(seg.segment(image), t.labels) + 0.05

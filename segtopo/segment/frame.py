@@ -26,13 +26,13 @@ from segtopo.segment.slivers import _split_edge_slivers
 from segtopo.segment.vertices import _resolve_vertices
 from segtopo.segment.watershed import (
     _FINE_REL,
-    _contrast_to_noise,
     _add_lines,
     _auto_seeds,
     _band_watershed,
     _block_expand,
     _block_reduce,
     _coarse_factor,
+    _contrast_to_noise,
     _cores,
     _drop_edge_fragments,
     _flatten,

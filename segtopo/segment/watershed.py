@@ -150,16 +150,26 @@ def _band_watershed(g: np.ndarray, cores: np.ndarray, mask=None) -> np.ndarray:
     return np.where(free, out, cores).astype(np.int32, copy=False)
 
 
-def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: float):
-    """Merge neighbours separated by a weak boundary, and regions below ``min_area``."""
+_MERGE_ROUNDS = 3  # rounds of merging weak boundaries (a cell split in three needs two)
+_CONVEX_UNION = 0.9  # a weak boundary merges when the union of its regions is this convex ...
+_CONVEX_SLACK = 0.03  # ... or no less convex (by more than this) than the less convex region
+
+
+def _boundary_contrast(lab: np.ndarray, fs: np.ndarray):
+    """Pairs of touching regions and how far their shared boundary rises above them.
+
+    Returns ``(pa, pb, contrast, area)``: the pairs (``pa < pb``), the boundary's mean
+    (the brighter pixel of each contact) minus the mean of the two cells' interior levels,
+    and the area of every label.
+    """
     top = int(lab.max(initial=0))
-    if top == 0:
-        return lab
     flat_f = fs.ravel()
     flat_l = lab.ravel()
+    area = np.bincount(flat_l, minlength=top + 1).astype(np.float64)
     la, lb, ia, ib = _contact_pairs(lab)
     if len(la) == 0:
-        return lab
+        empty = np.zeros(0, np.int64)
+        return empty, empty, np.zeros(0), area
     lo = np.minimum(la, lb).astype(np.int64)
     hi = np.maximum(la, lb).astype(np.int64)
     code = lo * (top + 1) + hi
@@ -169,7 +179,6 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
     boundary = np.bincount(inv, edge_val, minlength=len(codes)) / n_px
     # interior level of a cell: its mean over the darker half is approximated by the
     # mean of the pixels below the cell's own mean (two bincount passes)
-    area = np.bincount(flat_l, minlength=top + 1).astype(np.float64)
     mean = np.bincount(flat_l, flat_f, minlength=top + 1) / np.maximum(area, 1)
     below = flat_f <= mean[flat_l]
     interior = np.bincount(flat_l[below], flat_f[below], minlength=top + 1) / np.maximum(
@@ -179,29 +188,87 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
     # interior then reads nearly as bright as its boundary; the brighter side (the
     # rule before) merged small cells into their neighbours at blur >= D / 10 (family
     # benchmark: blur sigma 2 px at D = 20, F1 0.982 -> 0.990; 3 px 0.938 -> 0.956)
-    contrast = boundary - 0.5 * (interior[pa] + interior[pb])
+    return pa, pb, boundary - 0.5 * (interior[pa] + interior[pb]), area
+
+
+def _solidity(mask: np.ndarray) -> float:
+    """Pixels of ``mask`` over the pixels of its convex hull (1 = convex)."""
+    ys, xs = np.nonzero(mask)
+    hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
+    canvas = np.zeros(mask.shape, np.uint8)
+    cv2.fillConvexPoly(canvas, hull, 1)
+    return len(ys) / max(int(canvas.sum()), 1)
+
+
+def _convex_unions(lab: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """Whether each pair of regions joins into one convex-looking region.
+
+    Two halves of one cell make a convex union; two cells meeting along a membrane
+    make a union pinched at the two vertices where that membrane ends. True when the
+    union's solidity is >= ``_CONVEX_UNION`` or within ``_CONVEX_SLACK`` of its less
+    convex part's. One small crop per pair: called on the weak boundaries only.
+    """
+    if len(pa) == 0:
+        return np.zeros(0, bool)
+    boxes = ndi.find_objects(lab, max_label=int(max(pa.max(), pb.max())))
+    part = {}
+    ok = np.zeros(len(pa), bool)
+    for i, (a, b) in enumerate(zip(pa.tolist(), pb.tolist(), strict=True)):
+        ba, bb = boxes[a - 1], boxes[b - 1]
+        y0, y1 = min(ba[0].start, bb[0].start), max(ba[0].stop, bb[0].stop)
+        x0, x1 = min(ba[1].start, bb[1].start), max(ba[1].stop, bb[1].stop)
+        crop = lab[y0:y1, x0:x1]
+        for c in (a, b):
+            if c not in part:
+                part[c] = _solidity(crop == c)
+        union = _solidity((crop == a) | (crop == b))
+        ok[i] = union >= min(_CONVEX_UNION, min(part[a], part[b]) - _CONVEX_SLACK)
+    return ok
+
+
+def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: float):
+    """Merge neighbours separated by a weak boundary, and regions below ``min_area``.
+
+    A boundary is weak when it rises above its two regions by less than ``threshold`` x
+    the image's median boundary contrast; it is merged when the two regions also make
+    a convex union (:func:`_convex_unions`): a dim stretch of a real membrane between
+    two cells is kept, a noise split of one cell is undone. Up to ``_MERGE_ROUNDS``
+    rounds, each on the regions the round before left (a cell split in three joins in
+    two). Then each region below ``min_area`` joins the neighbour across its weakest
+    boundary.
+    """
+    top = int(lab.max(initial=0))
+    if top == 0:
+        return lab
+    pa, pb, contrast, area = _boundary_contrast(lab, fs)
+    if len(pa) == 0:
+        return lab
     # relative to the typical boundary of this image: most boundaries are real, so the
     # median contrast is that of a real membrane, whatever the smoothing and the stain
-    typical = float(np.median(contrast)) if len(contrast) else 0.0
-    weak = contrast < threshold * max(typical, 0.0)
-    merge_a, merge_b = [pa[weak]], [pb[weak]]
-    if min_area and min_area > 0:
-        small = area < min_area
-        # each small region joins the neighbour across its weakest boundary
-        cand = np.concatenate([pa, pb]), np.concatenate([pb, pa]), np.concatenate(
-            [contrast, contrast]
-        )
-        s = small[cand[0]]
-        src, dst, con = cand[0][s], cand[1][s], cand[2][s]
-        if len(src):
-            order = np.lexsort((con, src))
-            src, dst = src[order], dst[order]
-            first = np.ones(len(src), bool)
-            first[1:] = src[1:] != src[:-1]
-            merge_a.append(src[first])
-            merge_b.append(dst[first])
-    lut = _merge_groups(top, np.concatenate(merge_a), np.concatenate(merge_b))
-    return lut[lab]
+    typical = max(float(np.median(contrast)), 0.0)
+    for _ in range(_MERGE_ROUNDS):
+        weak = np.flatnonzero(contrast < threshold * typical)
+        weak = weak[_convex_unions(lab, pa[weak], pb[weak])]
+        if not len(weak):
+            break
+        lab = _merge_groups(top, pa[weak], pb[weak])[lab]
+        pa, pb, contrast, area = _boundary_contrast(lab, fs)
+    if not (min_area and min_area > 0) or len(pa) == 0:
+        return lab
+    small = area < min_area
+    # each small region joins the neighbour across its weakest boundary
+    src = np.concatenate([pa, pb])
+    dst = np.concatenate([pb, pa])
+    con = np.concatenate([contrast, contrast])
+    s = small[src]
+    src, dst, con = src[s], dst[s], con[s]
+    if not len(src):
+        return lab
+    order = np.lexsort((con, src))
+    src, dst = src[order], dst[order]
+    first = np.ones(len(src), bool)
+    first[1:] = src[1:] != src[:-1]
+    return _merge_groups(top, src[first], dst[first])[lab]
 
 
 def _drop_edge_fragments(lab: np.ndarray, fraction: float) -> np.ndarray:
