@@ -84,3 +84,16 @@ def test_a_dim_stretch_of_membrane_keeps_its_two_cells(monkeypatch):
     monkeypatch.setattr(watershed, "_CONVEX_UNION", 0.0)  # every weak boundary merges
     monkeypatch.setattr(watershed, "_CONVEX_SLACK", 1.0)
     assert ours > f1(seg.segment(image), t.labels) + 0.05
+
+
+def test_a_movie_keeps_the_contrast_only_merge_rule():
+    """segment_stack merges every weak boundary (merge_shape=False), as before the shape
+    test: in a movie the shape test made faint junctions merge in some frames only."""
+    t = synthetic.voronoi_tissue((200, 240), cell_diameter=26, seed=1)
+    image = synthetic.render_membrane(t.labels, noise=1 / 8, illumination=0.5,
+                                      membrane_variation=0.5, seed=1)
+    (movie,) = list(seg.segment_stack([image]))
+    np.testing.assert_array_equal(movie, seg.segment(image, merge_shape=False))
+    assert not np.array_equal(movie, seg.segment(image))
+    (shaped,) = list(seg.segment_stack([image], merge_shape=True))
+    np.testing.assert_array_equal(shaped, seg.segment(image))

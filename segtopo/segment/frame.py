@@ -55,6 +55,7 @@ def segment(
     smoothing: float | None = None,
     h: float = 0.15,
     merge_threshold: float = 0.3,
+    merge_shape: bool = True,
     seeds=None,
     mask=None,
     correction=None,
@@ -92,6 +93,14 @@ def segment(
         their interiors by less than this fraction of the median boundary
         contrast of the image (so it adapts to stain and smoothing). 0 disables
         merging.
+    merge_shape : bool
+        True (default): a weak boundary is merged only when its two regions make a
+        convex union, as the two halves of a cell split by noise do; two cells meeting at
+        three-fold vertices make a union pinched where their membrane ends, so a dim
+        stretch of membrane keeps its two cells (family benchmark, README). False: every
+        weak boundary merges (the rule :func:`segment_stack` keeps: in a movie the shape
+        test lets a faint junction be merged in one frame and not the next, which the
+        tracker reads as divisions).
     seeds : (M, N) ndarray of int, optional
         User seed labels (0 = none); each positive label grows into one cell.
         Replaces the automatic seeds; merging of weak boundaries is then off.
@@ -153,8 +162,9 @@ def segment(
 
 
 def _segment_image(
-    image, *, cell_diameter, pixel_size, invert, smoothing, h, merge_threshold, seeds, mask,
-    correction, min_area, edge_fragments, edge_slivers, watershed_line, resolve_vertices,
+    image, *, cell_diameter, pixel_size, invert, smoothing, h, merge_threshold, merge_shape,
+    seeds, mask, correction, min_area, edge_fragments, edge_slivers, watershed_line,
+    resolve_vertices,
 ):
     """:func:`segment` (same arguments, all given), returning ``(labels, ridge)``.
 
@@ -212,6 +222,7 @@ def _segment_image(
         sigma=sigma,
         h=h,
         merge_threshold=merge_threshold,
+        merge_shape=bool(merge_shape),
         min_area=min_area,
         seeds=seeds,
         mask=mask,
@@ -236,7 +247,7 @@ def _smoothing_rel(cnr: float) -> float:
 
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
-    vertices=False, slivers=False,
+    vertices=False, slivers=False, merge_shape=True,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -257,7 +268,7 @@ def _segment(
         fs[~mask_c] = float(fs.max())
     lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
     if seeds is None:
-        lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2)
+        lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2, shape=merge_shape)
     lab = _block_expand(lab, k, shape)
     if mask is not None:
         lab = np.where(mask, lab, 0)

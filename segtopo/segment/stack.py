@@ -168,6 +168,10 @@ def segment_frames(frames: Iterable, *, drift: bool = False, carry_correction: b
         per_frame[key] = iter(val)
         kwargs.pop(key)
     options = _segment_defaults()
+    # a movie keeps the contrast-only merge rule (issue 13): the shape test of single
+    # frames lets a faint junction merge in one frame and not the next, which the tracker
+    # reads as divisions (embryo: confirmed precision 0.891 -> 0.714, README)
+    options["merge_shape"] = False
     for key in kwargs:
         if key not in options:
             raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")

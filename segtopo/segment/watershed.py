@@ -226,16 +226,36 @@ def _convex_unions(lab: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarra
     return ok
 
 
-def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: float):
+def _one_partner_each(pa: np.ndarray, pb: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """The pairs of ``order`` (weakest first) taken greedily so that no region is in two.
+
+    A region merges with one partner per round, so every union a round makes is one whose
+    shape :func:`_convex_unions` has checked (a chain A-B, B-C would otherwise join three
+    cells, each pair convex but their union not).
+    """
+    used = set()
+    keep = []
+    for i in order.tolist():
+        a, b = int(pa[i]), int(pb[i])
+        if a not in used and b not in used:
+            used.update((a, b))
+            keep.append(i)
+    return np.asarray(keep, dtype=np.int64)
+
+
+def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: float, *,
+                shape: bool = True):
     """Merge neighbours separated by a weak boundary, and regions below ``min_area``.
 
     A boundary is weak when it rises above its two regions by less than ``threshold`` x
-    the image's median boundary contrast; it is merged when the two regions also make
-    a convex union (:func:`_convex_unions`): a dim stretch of a real membrane between
-    two cells is kept, a noise split of one cell is undone. Up to ``_MERGE_ROUNDS``
-    rounds, each on the regions the round before left (a cell split in three joins in
-    two). Then each region below ``min_area`` joins the neighbour across its weakest
-    boundary.
+    the image's median boundary contrast. With ``shape`` (the default) it is merged only
+    when the two regions also make a convex union (:func:`_convex_unions`): a dim stretch
+    of a real membrane between two cells is kept, a noise split of one cell is undone. A
+    region then merges with one partner per round, across its weakest such boundary, for
+    up to ``_MERGE_ROUNDS`` rounds, each on the regions the round before left (a cell
+    split in three joins in two); afterwards each region below ``min_area`` joins the
+    neighbour across its weakest boundary. Without ``shape`` (the rule before, which
+    :func:`segment_stack` keeps) every weak boundary and every small region merge at once.
     """
     top = int(lab.max(initial=0))
     if top == 0:
@@ -246,29 +266,43 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
     # relative to the typical boundary of this image: most boundaries are real, so the
     # median contrast is that of a real membrane, whatever the smoothing and the stain
     typical = max(float(np.median(contrast)), 0.0)
+    if not shape:
+        weak = contrast < threshold * typical
+        src, dst = _small_joins(pa, pb, contrast, area, min_area)
+        return _merge_groups(top, np.concatenate([pa[weak], src]),
+                             np.concatenate([pb[weak], dst]))[lab]
     for _ in range(_MERGE_ROUNDS):
         weak = np.flatnonzero(contrast < threshold * typical)
-        weak = weak[_convex_unions(lab, pa[weak], pb[weak])]
+        weak = weak[np.argsort(contrast[weak], kind="stable")]
+        weak = _one_partner_each(pa, pb, weak[_convex_unions(lab, pa[weak], pb[weak])])
         if not len(weak):
             break
         lab = _merge_groups(top, pa[weak], pb[weak])[lab]
         pa, pb, contrast, area = _boundary_contrast(lab, fs)
-    if not (min_area and min_area > 0) or len(pa) == 0:
+    src, dst = _small_joins(pa, pb, contrast, area, min_area)
+    if not len(src):
         return lab
+    return _merge_groups(top, src, dst)[lab]
+
+
+def _small_joins(pa, pb, contrast, area, min_area):
+    """Each region below ``min_area`` and the neighbour across its weakest boundary.
+
+    Returns ``(src, dst)`` label arrays, from the pairs ``pa``-``pb`` and their ``contrast``.
+    """
+    if not (min_area and min_area > 0) or len(pa) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     small = area < min_area
-    # each small region joins the neighbour across its weakest boundary
     src = np.concatenate([pa, pb])
     dst = np.concatenate([pb, pa])
     con = np.concatenate([contrast, contrast])
     s = small[src]
     src, dst, con = src[s], dst[s], con[s]
-    if not len(src):
-        return lab
     order = np.lexsort((con, src))
     src, dst = src[order], dst[order]
     first = np.ones(len(src), bool)
     first[1:] = src[1:] != src[:-1]
-    return _merge_groups(top, src[first], dst[first])[lab]
+    return src[first], dst[first]
 
 
 def _drop_edge_fragments(lab: np.ndarray, fraction: float) -> np.ndarray:
