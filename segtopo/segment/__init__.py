@@ -29,9 +29,14 @@ The algorithm; every scale derives from the expected cell diameter ``D``
 3. *Clean-up*: neighbouring regions whose shared boundary is brighter than
    the mean of their two interior levels (each the mean of its darker half) by
    less than ``merge_threshold`` x
-   the image's median boundary contrast are merged (a cell split by noise),
-   and regions smaller than ``min_area`` join the neighbour across their
-   weakest boundary.
+   the image's median boundary contrast are merged (a cell split by noise)
+   when the two regions make a convex union (``merge_shape``, on in
+   :func:`segment`, off in :func:`segment_stack`): two halves of one cell do,
+   two cells meeting at three-fold vertices make a union pinched where their
+   membrane ends, so a dim stretch of membrane keeps its cells (foreign-like
+   F1 0.891 -> 0.958). Each region merges with one partner per round, up to
+   3 rounds; then regions smaller than ``min_area`` join the neighbour across
+   their weakest boundary.
 4. *Manual corrections* (optional), applied to the coarse cells.
 5. *Fine pass* at full resolution: every cell is eroded to a core
    (``D / 24`` px, plus ``k // 2``) and only the band between cores is flooded
