@@ -30,7 +30,12 @@ the long movie stored as OME-Zarr (``--workers 2``). Printed and written to
   main process), all measured in this process on the first frames; and each stage of the
   one-worker run (its manifest: ``run:<stage>``);
 * per run: CPU seconds of the main process and of the others, the seconds the main thread
-  waited, runnable, for a CPU (other load), and each process's own peak memory.
+  (and the other processes' main threads) waited, runnable, for a CPU (other load), and
+  each process's own peak memory;
+* the CPU seconds a frame costs (the long movie's minus the short one's, over the frames
+  between them, so that start-up cancels) and the speed-up they allow on two idle cores:
+  a 2-worker run needs at least max(main, (main + others) / 2) a frame. The measure to
+  read when the machine is loaded; start-up and the tail (CEDH, figures) come on top.
   ``--costs-only SIZE`` measures the first ones, and tracking, on 6 frames of SIZE x SIZE.
 """
 

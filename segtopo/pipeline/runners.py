@@ -598,12 +598,15 @@ def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
     return [s for s in stages if s not in late] + late
 
 
-def _streamed(stack: Stack, folder: Path, stages: list[str], keys: dict) -> list[str]:
-    """The stages to feed from the segmentation's labels stream (frame-parallel runs)."""
-    if stages[0] != "segment" or _valid_record(folder, "segment", keys["segment"]):
+def _streamed(stack: Stack, stages: list[str], valid: Callable) -> list[str]:
+    """The stages to feed from the segmentation's labels stream (frame-parallel runs).
+
+    ``valid(stage)``: the stage's cache record, or None when it is to be computed.
+    """
+    if stages[0] != "segment" or valid("segment") is not None:
         return []
     return [s for s in _STREAMED if s in stages and not (s == "track" and stack.lineage)
-            and _valid_record(folder, s, keys[s]) is None]
+            and valid(s) is None]
 
 
 def _listen(stream, streamed: list[str], compute: Callable, background: dict,
@@ -663,7 +666,14 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
                                [keys[u] for u in _upstream(stage, stages)],
                                _stage_context(stage, stack, hashes))
         background: dict = {}  # stage -> future of a stage running beside the next ones
-        streamed = _streamed(stack, folder, stages, keys) if pool is not None else []
+        records: dict = {}  # a stage's cache record, checked once (its outputs are hashed)
+
+        def valid(name):
+            if name not in records:
+                records[name] = _valid_record(folder, name, keys[name])
+            return records[name]
+
+        streamed = _streamed(stack, stages, valid) if pool is not None else []
 
         def compute(stage, key, params, **given):
             t0 = time.perf_counter()
@@ -693,7 +703,7 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
                         wait(u)
                 if stage in streamed:  # running since the segmentation started
                     continue
-                rec = _valid_record(folder, stage, key)
+                rec = valid(stage)
                 if rec is not None:
                     out["stages"][stage] = {"cached": True, "seconds": 0.0,
                                             "computed_seconds": rec.get("seconds"), "key": key}
