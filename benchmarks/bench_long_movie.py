@@ -113,10 +113,11 @@ def _schedstat_wait(pid: int) -> float:
         return 0.0
 
 
-def _role(p, roles: dict) -> str:
-    """A short name of a process of the run's tree (``roles``: pid -> role of the others)."""
-    parent = roles.get(p.ppid(), ("", 0))[0]
-    if parent == "forkserver":  # the local workers are forked by the fork server
+def _role(p, root_pid: int) -> str:
+    """A short name of a process of the run's tree (``root_pid``: the run's main process)."""
+    parent = p.parent()
+    if parent is not None and parent.pid != root_pid and "forkserver" in " ".join(
+            parent.cmdline()):  # the local workers are forked by the fork server
         return "worker"
     text = " ".join(p.cmdline())
     for key, name in (("forkserver", "forkserver"), ("spawn_main", "worker"),
@@ -161,7 +162,7 @@ def run(movie: Path, out: Path, mode: str) -> dict:
                         cpu[p.pid] = c.user + c.system
                         wait[p.pid] = _schedstat_wait(p.pid)
                         role = own[p.pid][0] if p.pid in own else (
-                            "main" if p.pid == root.pid else _role(p, own))
+                            "main" if p.pid == root.pid else _role(p, root.pid))
                         own[p.pid] = (role, max(rss, own.get(p.pid, ("", 0))[1]))
                     except psutil.Error:
                         pass
