@@ -76,7 +76,7 @@ def run(**kw):
 if mode == "dask":
     from distributed import LocalCluster
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster:
+                      dashboard_address=":0") as cluster:
         seconds = run(scheduler=cluster.scheduler_address)
 else:
     seconds = run(workers=int(mode))
