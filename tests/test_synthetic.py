@@ -272,16 +272,22 @@ def test_render_rejects_float_labels():
 # ----------------------------------------------------------------------------- time-lapse
 
 
-@pytest.fixture(scope="module")
-def movie():
+ROUNDING = (1.4, 2.0, 3.0)
+
+
+# every check of the time-lapse truth runs on a movie without and one with mitotic rounding
+@pytest.fixture(scope="module", params=[None, ROUNDING], ids=["plain", "rounding"])
+def movie(request):
     return synthetic.proliferating_timelapse(
-        (180, 230), n_frames=7, cell_diameter=20, sigma_A=0.004, sigma_lambda=0.35, seed=5
+        (180, 230), n_frames=7, cell_diameter=20, sigma_A=0.004, sigma_lambda=0.35, seed=5,
+        mitotic_rounding=request.param,
     )
 
 
 def test_timelapse_is_deterministic_and_has_documented_shapes(movie):
     again = synthetic.proliferating_timelapse(
-        (180, 230), n_frames=7, cell_diameter=20, sigma_A=0.004, sigma_lambda=0.35, seed=5
+        (180, 230), n_frames=7, cell_diameter=20, sigma_A=0.004, sigma_lambda=0.35, seed=5,
+        mitotic_rounding=movie.law.get("mitotic_rounding"),
     )
     np.testing.assert_array_equal(movie.labels, again.labels)
     np.testing.assert_array_equal(movie.images, again.images)
@@ -397,6 +403,37 @@ def test_division_frequency_follows_the_law():
     assert abs(k - 0.06 * n) < 4 * se
 
 
+def test_rounding_mothers_grow_before_dividing_and_daughters_fill_them():
+    m = synthetic.proliferating_timelapse(
+        (200, 240), n_frames=8, cell_diameter=20, sigma_A=0.004, sigma_lambda=0.35, seed=3,
+        render=False, mitotic_rounding=ROUNDING)
+    area = m.tracks.set_index(["track_id", "frame"]).area
+    dv = m.divisions[m.divisions.frame >= 4]
+    assert len(dv) >= 8
+    before = area.reindex(list(zip(dv.parent_track_id, dv.frame - 4, strict=True))).to_numpy()
+    last = area.reindex(list(zip(dv.parent_track_id, dv.frame - 1, strict=True))).to_numpy()
+    both = area.reindex(list(zip(dv.daughter_a, dv.frame, strict=True))).to_numpy() + \
+        area.reindex(list(zip(dv.daughter_b, dv.frame, strict=True))).to_numpy()
+    ok = np.isfinite(before) & np.isfinite(last)
+    growth = last[ok] / before[ok]
+    # the mothers grow (as far as the tissue's structure lets them) ...
+    assert np.median(growth) > 1.4 and (growth > 2).mean() > 0.2
+    # ... and their daughters start by filling most of the rounded mother
+    assert 0.6 < np.nanmedian(both / last) < 1.1
+
+
+def test_rounding_keeps_the_division_law():
+    m = synthetic.proliferating_timelapse(
+        (160, 200), n_frames=6, cell_diameter=18, sigma_A=0.06, sigma_lambda=0.0, seed=2,
+        render=False, mitotic_rounding=ROUNDING,
+    )
+    tr = m.tracks
+    cells = tr[~tr.is_border & (tr.frame < tr.frame.max())]
+    mothers = set(zip(m.divisions.mother_frame, m.divisions.parent_track_id, strict=True))
+    k = sum((f, t) in mothers for f, t in zip(cells.frame, cells.track_id, strict=True))
+    assert abs(k - 0.06 * len(cells)) < 4 * np.sqrt(len(cells) * 0.06 * 0.94)
+
+
 def test_no_divisions_without_proliferation():
     m = synthetic.proliferating_timelapse(
         (120, 150), n_frames=3, cell_diameter=18, sigma_A=0.0, render=False, seed=0
@@ -414,6 +451,9 @@ def test_no_divisions_without_proliferation():
         (dict(drift=(1, 2, 3)), "drift"),
         (dict(relax=1.5), "relax"),
         (dict(motility=-1), "motility"),
+        (dict(mitotic_rounding=(0.5, 2)), "mitotic_rounding"),
+        (dict(mitotic_rounding=(), ), "mitotic_rounding"),
+        (dict(mitotic_rounding=(2,), daughter_share="x"), "daughter_share"),
     ],
 )
 def test_timelapse_bad_arguments_raise_input_error(kwargs, match):

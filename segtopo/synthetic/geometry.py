@@ -109,8 +109,20 @@ def _geometry(points: np.ndarray, box) -> _Geometry:
             break
     else:  # cannot happen with every seed mirrored; guard against Qhull surprises
         raise RuntimeError("unbounded Voronoi region inside the mirrored box")
-    va = vor.vertices[rv[:, 0]]
-    vb = vor.vertices[rv[:, 1]]
+    return _assemble(points, None, rp, vor.vertices[rv[:, 0]], vor.vertices[rv[:, 1]])
+
+
+def _assemble(points, mirrored, rp, va, vb) -> _Geometry:
+    """The geometry of the cells of ``points`` from their ridges (seed pairs ``rp``, ends
+    ``va``, ``vb``; indices >= len(points) are mirror images).
+
+    Areas and centroids are sums over the triangles (seed, ridge). Without ``mirrored``
+    (a Voronoi diagram: every seed inside its cell) the triangles count unsigned; with it
+    (the mirrored seeds of a power diagram, where a seed may lie outside its cell) each
+    counts with the sign of its ridge's side, the ridge oriented by the normal towards
+    the other seed.
+    """
+    n = len(points)
     area = np.zeros(n)
     my = np.zeros(n)
     mx = np.zeros(n)
@@ -118,12 +130,21 @@ def _geometry(points: np.ndarray, box) -> _Geometry:
         p = rp[:, side]
         ok = p < n
         P, A, B = points[p[ok]], va[ok], vb[ok]
-        tri = 0.5 * np.abs(
+        tri = 0.5 * (
             (A[:, 0] - P[:, 0]) * (B[:, 1] - P[:, 1]) - (A[:, 1] - P[:, 1]) * (B[:, 0] - P[:, 0])
         )
+        if mirrored is None:
+            tri = np.abs(tri)
+        else:
+            nrm = mirrored[rp[ok, 1 - side]] - P  # towards the other cell
+            e = B - A
+            tri = tri * np.sign(e[:, 0] * nrm[:, 1] - e[:, 1] * nrm[:, 0])
         area += np.bincount(p[ok], tri, minlength=n)
         my += np.bincount(p[ok], tri * (P[:, 0] + A[:, 0] + B[:, 0]) / 3, minlength=n)
         mx += np.bincount(p[ok], tri * (P[:, 1] + A[:, 1] + B[:, 1]) / 3, minlength=n)
+    if mirrored is not None and np.any(area != 0):  # one orientation for every cell
+        sign = np.sign(np.median(area[area != 0]))
+        area, my, mx = area * sign, my * sign, mx * sign
     with np.errstate(invalid="ignore", divide="ignore"):
         centroid = np.c_[my / area, mx / area]
     internal = (rp < n).all(axis=1)
@@ -134,6 +155,122 @@ def _geometry(points: np.ndarray, box) -> _Geometry:
     return _Geometry(area, centroid, pairs, length, seg_a, seg_b, ridge_pts, va, vb)
 
 
+def _vertex_generators(vor) -> np.ndarray:
+    """(V, 3) three seeds equidistant from each Voronoi vertex (-1 where not found)."""
+    rp = vor.ridge_points
+    rv = np.asarray(vor.ridge_vertices)
+    # the two seeds of a ridge ending there, plus a third seed of another ridge ending there
+    gen = np.full((len(vor.vertices), 3), -1, np.int64)
+    for end in (0, 1):
+        v = rv[:, end]
+        ok = v >= 0
+        first = ok & (gen[np.where(ok, v, 0), 0] < 0)
+        gen[v[first], 0] = rp[first, 0]
+        gen[v[first], 1] = rp[first, 1]
+    for end in (0, 1):
+        v = rv[:, end]
+        ok = v >= 0
+        for side in (0, 1):
+            p = rp[:, side]
+            vv = np.where(ok, v, 0)
+            new = ok & (gen[vv, 2] < 0) & (p != gen[vv, 0]) & (p != gen[vv, 1])
+            gen[v[new], 2] = p[new]
+    return gen
+
+
+def _power_vertices(points: np.ndarray, weights: np.ndarray, vor) -> np.ndarray:
+    """The vertices of a Voronoi diagram moved to where the power diagram puts them.
+
+    Every Voronoi vertex is equidistant from (at least) three seeds; in the power diagram
+    of the same seeds with ``weights`` (power distance ``|x - p|**2 - w``) the vertex of
+    those three seeds solves ``2 (p_j - p_i) . v = |p_j|**2 - w_j - |p_i|**2 + w_i``.
+    Valid while the weights leave the combinatorial structure (who meets whom) unchanged.
+    """
+    gen = _vertex_generators(vor)
+    out = vor.vertices.copy()
+    good = (gen >= 0).all(axis=1)
+    i, j, k = gen[good].T
+    sq = (points**2).sum(axis=1) - weights
+    a = np.stack([points[j] - points[i], points[k] - points[i]], axis=1) * 2
+    b = np.stack([sq[j] - sq[i], sq[k] - sq[i]], axis=1)
+    det = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
+    ok = np.abs(det) > 1e-9
+    a[~ok] = np.eye(2)  # collinear generators (cannot occur off the mirror lines): keep
+    sol = np.linalg.solve(a, b[..., None])[..., 0]
+    idx = np.flatnonzero(good)
+    out[idx[ok]] = sol[ok]
+    return out
+
+
+def _geometry_power(points: np.ndarray, box, weights: np.ndarray):
+    """Power-diagram geometry of ``points`` with ``weights`` (the Voronoi one moved).
+
+    The weights must keep the diagram's structure (see :func:`_power_vertices`): the cells
+    grow or shrink, their neighbours stay the same. Areas and centroids are summed over
+    triangles (seed, edge) with the sign of the edge's side, so a seed may lie outside its
+    own cell. Returns the geometry and the seeds next to an edge the weights turned over
+    (their structure changed: the weights there are too large).
+    """
+    n = len(points)
+    spacing = np.sqrt((box[1] - box[0]) * (box[3] - box[2]) / max(n, 1))
+    mirrored = _mirror(points, box, 6 * spacing)
+    # the mirror images carry their seed's weight (same order as _mirror)
+    y0, y1, x0, x1 = box
+    py, px = points[:, 0], points[:, 1]
+    src = [np.arange(n)]
+    for near in (py - y0 < 6 * spacing, y1 - py < 6 * spacing, px - x0 < 6 * spacing,
+                 x1 - px < 6 * spacing):
+        src.append(np.flatnonzero(near))
+    src = np.concatenate(src)
+    w_all = weights[src]
+    vor = Voronoi(mirrored)
+    rp = vor.ridge_points
+    rv = np.asarray(vor.ridge_vertices)
+    keep = (rp < n).any(axis=1)
+    if np.any(rv[keep] < 0):
+        raise RuntimeError("unbounded Voronoi region inside the mirrored box")
+    verts = _power_vertices(mirrored, w_all, vor)
+    rp, rv = rp[keep], rv[keep]
+    va, vb = verts[rv[:, 0]], verts[rv[:, 1]]
+    # an edge whose direction turned over has passed through zero length: the weights
+    # changed who meets whom there
+    flip = ((vb - va) * (vor.vertices[rv[:, 1]] - vor.vertices[rv[:, 0]])).sum(axis=1) < 0
+    flipped = np.unique(rp[flip][rp[flip] < n])
+    return _assemble(points, mirrored, rp, va, vb), flipped
+
+
+def _max_growth_weight(points: np.ndarray, box, cells: np.ndarray) -> np.ndarray:
+    """Largest power weight each of ``cells`` may take alone before its neighbours change.
+
+    A cell grown by a weight w moves its vertices outwards along the edges between its
+    neighbours; the first change of who meets whom comes when one of those vertices
+    reaches the far end ``u`` of its edge (the Voronoi vertex of the two neighbours j, k
+    and a third seed): at ``w = |u - p|**2 - |u - p_j|**2``. Returns that weight per cell
+    (inf when none limits it), vectorised over the ridges.
+    """
+    n = len(points)
+    spacing = np.sqrt((box[1] - box[0]) * (box[3] - box[2]) / max(n, 1))
+    vor = Voronoi(_mirror(points, box, 6 * spacing))
+    rp = vor.ridge_points
+    rv = np.asarray(vor.ridge_vertices)
+    gen = _vertex_generators(vor)
+    limit = np.full(len(vor.points), np.inf)
+    for end in (0, 1):
+        v, u = rv[:, end], rv[:, 1 - end]
+        ok = (v >= 0) & (u >= 0)
+        g = gen[v[ok]]
+        j, k = rp[ok, 0], rp[ok, 1]
+        # the generator of v that is neither j nor k: the cell the edge j-k starts from
+        third = np.where((g[:, 0] != j) & (g[:, 0] != k), g[:, 0],
+                         np.where((g[:, 1] != j) & (g[:, 1] != k), g[:, 1], g[:, 2]))
+        good = third >= 0
+        pu = vor.vertices[u[ok]][good]
+        w = ((pu - vor.points[third[good]]) ** 2).sum(axis=1) - (
+            (pu - vor.points[j[good]]) ** 2).sum(axis=1)
+        np.minimum.at(limit, third[good], w)
+    return limit[np.asarray(cells, np.int64)]
+
+
 def _lloyd(points, box, iterations, rate=1.0):
     for _ in range(int(iterations)):
         g = _geometry(points, box)
@@ -141,7 +278,8 @@ def _lloyd(points, box, iterations, rate=1.0):
     return points
 
 
-def _rasterize(points: np.ndarray, shape, membrane_width: float, rows_per_block=None):
+def _rasterize(points: np.ndarray, shape, membrane_width: float, rows_per_block=None,
+               weights=None):
     """Nearest-seed index per pixel (-1 = membrane), computed in blocks of rows.
 
     A pixel is membrane when it lies within ``membrane_width / 2`` of the bisector between
@@ -150,10 +288,15 @@ def _rasterize(points: np.ndarray, shape, membrane_width: float, rows_per_block=
     max(|s2 - s1|_y, |s2 - s1|_x)``. For width 1 this draws digital lines with exactly one
     membrane pixel per row (steep lines) or per column (shallow lines): 8-connected, and
     always separating the 4-connected regions of different cells.
+
+    With ``weights`` (a power diagram, :func:`_geometry_power`) the distances are power
+    distances ``d**2 - w``, taken over the 9 nearest seeds (a grown cell reaches about
+    twice its radius, well within them).
     """
     ny, nx = shape
     tree = cKDTree(points)
     k = min(3, len(points))
+    kq = k if weights is None else min(9, len(points))
     out = np.empty(shape, dtype=np.int64)
     others = np.empty((max(k - 1, 1),) + tuple(shape), dtype=np.int64)
     if rows_per_block is None:
@@ -164,7 +307,14 @@ def _rasterize(points: np.ndarray, shape, membrane_width: float, rows_per_block=
         r1 = min(ny, r0 + rows_per_block)
         yy, xx = np.meshgrid(np.arange(r0, r1, dtype=float), xs, indexing="ij")
         q = np.c_[yy.ravel(), xx.ravel()]
-        dist, idx = tree.query(q, k=k)
+        dist, idx = tree.query(q, k=kq)
+        if weights is not None and k > 1:
+            pw = dist**2 - weights[idx]
+            best = np.argsort(pw, axis=1, kind="stable")[:, :k]
+            idx = np.take_along_axis(idx, best, axis=1)
+            # sqrt of (power + a common offset) keeps the membrane test below exact
+            pw = np.take_along_axis(pw, best, axis=1)
+            dist = np.sqrt(pw - pw[:, :1] + dist[:, :1] ** 2)
         if k == 1:
             nearest = idx
             others[0, r0:r1] = idx.reshape(r1 - r0, nx)
@@ -295,16 +445,19 @@ def _per_seed_topology(g: _Geometry, n: int, rect, eps: float):
     return full, in_view, min_edge, cut[:n], clipped_len
 
 
-def _tissue_from_points(points_img, box_img, shape, membrane_width, eps, order=None):
+def _tissue_from_points(points_img, box_img, shape, membrane_width, eps, order=None,
+                        weights=None, geometry=None):
     """Rasterise seeds (image coordinates) and build the truth tables.
 
+    ``weights`` (optional) make it a power diagram of the same structure, whose
+    ``geometry`` (:func:`_geometry_power`) the caller has computed.
     Returns labels, truth, pairs, geometry and the seed index of each label (index 0 unused).
     """
     n = len(points_img)
-    g = _geometry(points_img, box_img)
+    g = _geometry(points_img, box_img) if geometry is None else geometry
     rect = (0.0, shape[0] - 1.0, 0.0, shape[1] - 1.0)
     full, in_view, min_edge, cut, clipped_len = _per_seed_topology(g, n, rect, eps)
-    nearest, others = _rasterize(points_img, shape, membrane_width)
+    nearest, others = _rasterize(points_img, shape, membrane_width, weights=weights)
     cand = None if membrane_width > 0 else others + 1
     lab = _remove_false_contacts(nearest + 1, g.pairs[g.length > eps], candidates=cand)
     nearest = lab - 1

@@ -16,7 +16,15 @@ from scipy.spatial import cKDTree
 
 from segtopo import _columns as C
 from segtopo._validate import InputError, check_positive
-from segtopo.synthetic.geometry import _check_diameter, _check_shape, _lloyd, _tissue_from_points
+from segtopo.synthetic.geometry import (
+    _check_diameter,
+    _check_shape,
+    _geometry,
+    _geometry_power,
+    _lloyd,
+    _max_growth_weight,
+    _tissue_from_points,
+)
 from segtopo.synthetic.render import DEFAULT_NOISE, render_membrane
 from segtopo.synthetic.results import (
     DIVISION_COLUMNS,
@@ -47,6 +55,9 @@ def proliferating_timelapse(
     edge_epsilon: float = 0.01,
     junction_gain: tuple[float, float] | None = None,
     junction_fade: float = 0.0,
+    fade_to: float = 0.1,
+    mitotic_rounding: tuple[float, ...] | None = None,
+    daughter_share: tuple[float, ...] = (0.85, 0.6),
 ) -> SyntheticTimelapse:
     """Return a proliferating Voronoi tissue drifting under the field of view.
 
@@ -96,7 +107,25 @@ def proliferating_timelapse(
     junction_gain, junction_fade : optional
         Junction flicker of the rendered frames, passed to :func:`render_membrane`: every
         junction's brightness drawn anew per frame in ``junction_gain`` (e.g. (0.4, 1.0)),
-        and a fraction ``junction_fade`` of them (e.g. 0.06) faded to a tenth for the frame.
+        and a fraction ``junction_fade`` of them (e.g. 0.06) faded to ``fade_to`` x their
+        brightness for the frame.
+    mitotic_rounding : tuple of float, optional
+        Mitotic rounding, as real epithelial cells show it before they divide: the area
+        of a mother, over its area without rounding, in the last frames before its
+        division (the last factor is the frame just before), e.g. ``(1.4, 2.0, 3.0)``:
+        growing over three frames to 3 x. The mother grows as a cell of a power diagram
+        (its seed weighted), at its neighbours' expense, only as far as it can without
+        changing who meets whom anywhere in the tissue (a larger weight is cut to 0.9 x
+        the first change), so every cell keeps its true class and the division law holds
+        exactly as without rounding; mothers whose edges limit that stay smaller. None =
+        no rounding (the cells divide as ordinary cells).
+    daughter_share : tuple of float
+        With ``mitotic_rounding``: the share of the rounded mother's area that the two
+        daughters hold together in their first frames (they fill most of the rounded
+        mother, then shrink back to their own size); never below their own area.
+
+    Cells enter and leave the view at its edges throughout (the tissue drifts under the
+    view and is larger than it); a cell that comes back starts a new track.
 
     Returns
     -------
@@ -119,8 +148,13 @@ def proliferating_timelapse(
      membrane_width) = _check_timelapse_options(n_frames, sigma_A, sigma_lambda, drift,
                                                 motility, relax, initial_relax, membrane_width)
 
+    rounding = _check_rounding(mitotic_rounding, daughter_share)
     ss = np.random.SeedSequence(seed)
-    rng, rng_render = (np.random.default_rng(s) for s in ss.spawn(2))
+    if rounding is None:
+        rng, rng_render = (np.random.default_rng(s) for s in ss.spawn(2))
+        rng_order = rng
+    else:  # the seeds' run first, then the frames: the label order draws its own stream
+        rng, rng_render, rng_order = (np.random.default_rng(s) for s in ss.spawn(3))
     mean_area = np.pi * d * d / 4
     pts, box = _initial_seeds(rng, shape, d, drift, n_frames, mean_area, initial_relax)
     n0 = len(pts)
@@ -131,6 +165,7 @@ def proliferating_timelapse(
     rows = []  # per-frame cell tables, keyed by cell id
     pair_rows = []  # per-frame true neighbour pairs (full geometry), keyed by cell id
     events = []  # per frame: (frame, mother id, daughter a id, daughter b id) arrays
+    seeds = []  # with rounding: the seeds of every frame, drawn before any frame
     geo_prev = None
     for t in range(n_frames):
         if t > 0:
@@ -140,21 +175,39 @@ def proliferating_timelapse(
                 mean_area=mean_area)
             if divided is not None:
                 events.append(divided)
+        if rounding is not None:
+            seeds.append((pts, ident, box))
+            geo_prev = _frame_geometry(t, pts, box, drift, edge_epsilon)
+            continue
         labels, cells_t, pairs_t, geo_prev = _frame_truth(
-            rng, t, pts, ident, box, drift, shape, membrane_width, edge_epsilon)
+            rng_order, t, pts, ident, box, drift, shape, membrane_width, edge_epsilon)
+        frames_labels.append(labels)
+        rows.append(cells_t)
+        pair_rows.append(pairs_t)
+    ev = np.concatenate(events) if events else np.zeros((0, 4), np.int64)
+    # the room the daughters have, so that no mother grows larger than they can fill
+    room = {}
+    for t, (pts, ident, box) in enumerate(seeds):
+        room.update({m: a / rounding[1][0] if rounding[1] else np.inf for m, a in
+                     _daughter_room(t, pts, box, ident, ev, drift).items()})
+    rounded_area = {}  # mother id -> its grown area (the latest frame before division)
+    for t, (pts, ident, box) in enumerate(seeds):
+        grown = _rounding_factors(t, ident, ev, *rounding)
+        labels, cells_t, pairs_t, _ = _frame_truth(
+            rng_order, t, pts, ident, box, drift, shape, membrane_width, edge_epsilon,
+            grown=grown, rounded_area=rounded_area, room=room)
         frames_labels.append(labels)
         rows.append(cells_t)
         pair_rows.append(pairs_t)
 
     cells = pd.concat(rows, ignore_index=True)
-    ev = np.concatenate(events) if events else np.zeros((0, 4), np.int64)
     tracks, divisions, t1, neighbors = _lineage(cells, ev, pd.concat(pair_rows), n_frames)
     images = None
     if render:
         seeds = rng_render.integers(0, 2**31, n_frames)
         images = np.stack(
             [render_membrane(lab, noise=noise, seed=int(sd), junction_gain=junction_gain,
-                             junction_fade=junction_fade)
+                             junction_fade=junction_fade, fade_to=fade_to)
              for lab, sd in zip(frames_labels, seeds, strict=True)]
         )
     law = {
@@ -168,7 +221,9 @@ def proliferating_timelapse(
     }
     if junction_gain is not None or junction_fade:
         law.update(junction_gain=list(junction_gain) if junction_gain is not None else None,
-                   junction_fade=junction_fade)
+                   junction_fade=junction_fade, fade_to=fade_to)
+    if rounding is not None:
+        law.update(mitotic_rounding=list(rounding[0]), daughter_share=list(rounding[1]))
     return SyntheticTimelapse(
         np.stack(frames_labels), images, tracks, divisions, t1, neighbors, law
     )
@@ -200,6 +255,137 @@ def _check_timelapse_options(n_frames, sigma_A, sigma_lambda, drift, motility, r
     membrane_width = check_positive(membrane_width, name="membrane_width", allow_zero=True)
     return (n_frames, sigma_A, sigma_lambda, drift, motility, relax, initial_relax,
             membrane_width)
+
+
+def _check_rounding(mitotic_rounding, daughter_share):
+    """``(rounding factors, daughter shares)`` as tuples of floats, or None (no rounding)."""
+    if mitotic_rounding is None:
+        return None
+    out = []
+    for name, v, lo in (("mitotic_rounding", mitotic_rounding, 1.0),
+                        ("daughter_share", daughter_share, 0.0)):
+        try:
+            v = tuple(float(x) for x in v)
+        except (TypeError, ValueError):
+            raise InputError(f"{name} must be a tuple of numbers, got {v!r}") from None
+        if not all(np.isfinite(x) and x >= lo for x in v) or (lo > 0 and not v):
+            raise InputError(f"{name} must hold numbers >= {lo:g}, got {v!r}; e.g. "
+                             + ("(1.4, 2.0, 3.0)" if lo > 0 else "(0.85, 0.6)"))
+        out.append(v)
+    return tuple(out)
+
+
+def _rounding_factors(t, ident, events, rounding, shares):
+    """Cells of frame ``t`` to grow: ``(ids, factor, kind)``.
+
+    ``kind`` 0: a mother ``k`` frames before its division (factor ``rounding[-k]``, over
+    its own area); 1: a daughter ``k`` frames after it (``shares[k]``: the share of the
+    rounded mother's area both daughters hold together).
+    """
+    ids, fac, kind, mothers = [], [], [], []
+    frame, mid, da, db = (events[:, i] for i in range(4)) if len(events) else ([],) * 4
+    for k, f in enumerate(reversed(rounding), start=1):
+        sel = np.asarray(frame) == t + k
+        ids.append(np.asarray(mid)[sel])
+        fac.append(np.full(int(sel.sum()), f))
+        kind.append(np.zeros(int(sel.sum()), np.int64))
+        mothers.append(np.asarray(mid)[sel])
+    for k, f in enumerate(shares):
+        sel = np.asarray(frame) == t - k
+        for d in (da, db):
+            ids.append(np.asarray(d)[sel])
+            fac.append(np.full(int(sel.sum()), f))
+            kind.append(np.ones(int(sel.sum()), np.int64))
+            mothers.append(np.asarray(mid)[sel])
+    ids = np.concatenate(ids).astype(np.int64)
+    present = np.isin(ids, ident)
+    return (ids[present], np.concatenate(fac)[present], np.concatenate(kind)[present],
+            np.concatenate(mothers).astype(np.int64)[present])
+
+
+def _grow_weights(pts, box, ident, grown, rounded_area, room=None):
+    """Power weights of the seeds for the growth in ``grown`` (see :func:`_rounding_factors`).
+
+    A weight ``w = 4 r**2 (sqrt(f) - 1)`` (r the cell's radius) grows a lone round cell by
+    f; it is cut to 0.9 x the largest weight that keeps the diagram's structure (for two
+    sister daughters, the smaller of theirs, so they stay alike), corrected once from the
+    area it gave, and halved where it still changed the structure. ``rounded_area`` maps
+    a mother id to its grown area in the frame before the division (the daughters hold a
+    share of it); ``room`` to the most the two daughters can hold (the mother grows no
+    larger than they can fill). Returns the weights, the geometry, and the areas of the
+    grown cells (id -> area).
+    """
+    ids, fac, kind, moth = grown
+    order = np.argsort(ident)
+    idx = order[np.searchsorted(ident, ids, sorter=order)]
+    g0 = _geometry(pts, box)
+    base = g0.area[idx]
+    target = fac * base
+    cap = 0.9 * _max_growth_weight(pts, box, idx)
+    daughter = kind == 1
+    for m in np.unique(moth[daughter]).tolist():
+        pair = daughter & (moth == m)
+        cap[pair] = cap[pair].min()
+        both = base[pair].sum()
+        ra = rounded_area.get(int(m), both / fac[pair][0])
+        target[pair] = base[pair] * max(fac[pair][0] * ra / both, 1.0)
+    if room:
+        mother = kind == 0
+        lim = np.array([room.get(int(i), np.inf) for i in ids[mother]])
+        target[mother] = np.maximum(np.minimum(target[mother], lim), base[mother])
+    weights = np.zeros(len(pts))
+    ratio = target / base
+    weights[idx] = np.minimum(4 * base / np.pi * (np.sqrt(ratio) - 1), cap)
+    g, bad = _geometry_power(pts, box, weights)
+    got = g.area[idx] / base
+    corr = np.where(got > 1.0 + 1e-6, (ratio - 1) / np.maximum(got - 1, 1e-6), 1.0)
+    weights[idx] = np.minimum(weights[idx] * np.clip(corr, 0.5, 2.0), cap)
+    g, bad = _geometry_power(pts, box, weights)
+    for _ in range(8):
+        if not bad.size:
+            break
+        near = np.unique(np.concatenate([bad, g.pairs[np.isin(g.pairs, bad).any(axis=1)]
+                                         .ravel()]))
+        weights[near] *= 0.5
+        g, bad = _geometry_power(pts, box, weights)
+    if bad.size:  # give up growing there
+        weights[bad] = 0.0
+        g, bad = _geometry_power(pts, box, weights)
+    return weights, g, dict(zip(ident[idx].tolist(), g.area[idx].tolist(), strict=True))
+
+
+def _daughter_room(t, pts, box, ident, events, drift):
+    """The most area the two daughters of each division at frame ``t`` can hold together.
+
+    Both grown by the largest weight that keeps the structure (see :func:`_grow_weights`):
+    ``{mother id: area}``.
+    """
+    sel = events[:, 0] == t if len(events) else np.zeros(0, bool)
+    if not sel.any():
+        return {}
+    off = t * drift
+    box_img = (box[0] + off[0], box[1] + off[0], box[2] + off[1], box[3] + off[1])
+    ev = events[sel]
+    ids = np.concatenate([ev[:, 2], ev[:, 3]])
+    moth = np.concatenate([ev[:, 1], ev[:, 1]])
+    present = np.isin(ids, ident)
+    grown = (ids[present], np.full(int(present.sum()), 1e6), np.ones(int(present.sum()),
+                                                                     np.int64), moth[present])
+    _, _, areas = _grow_weights(pts + off, box_img, ident, grown, {})
+    room = {}
+    for d, m in zip(grown[0].tolist(), grown[3].tolist(), strict=True):
+        room[m] = room.get(m, 0.0) + areas[d]
+    return room
+
+
+def _frame_geometry(t, pts, box, drift, eps):
+    """Frame ``t``'s Voronoi geometry in tissue coordinates and its full classes."""
+    off = t * drift
+    box_img = (box[0] + off[0], box[1] + off[0], box[2] + off[1], box[3] + off[1])
+    g = _geometry(pts + off, box_img)
+    full = np.bincount(g.pairs[g.length > eps].ravel(), minlength=len(pts))
+    g.centroid = g.centroid - off
+    return g, full
 
 
 def _initial_seeds(rng, shape, d, drift, n_frames, mean_area, initial_relax):
@@ -264,16 +450,28 @@ def _next_seeds(rng, t, pts, ident, next_id, box, geo_prev, *, sigma_A, sigma_la
     return pts, ident, next_id, box, events
 
 
-def _frame_truth(rng, t, pts, ident, box, drift, shape, membrane_width, edge_epsilon):
+def _frame_truth(rng, t, pts, ident, box, drift, shape, membrane_width, edge_epsilon,
+                 grown=None, rounded_area=None, room=None):
     """Frame ``t`` drawn from its seeds: labels, cell rows, true pairs and its geometry.
 
     The geometry comes back in tissue coordinates, with the full-tissue classes, as
-    ``(g, full)`` for the divisions of the next frame.
+    ``(g, full)`` for the divisions of the next frame. ``grown`` (from
+    :func:`_rounding_factors`) grows cells as a power diagram of the same structure;
+    ``rounded_area`` (a dict, updated) keeps the mothers' grown areas.
     """
     off = t * drift
     box_img = (box[0] + off[0], box[1] + off[0], box[2] + off[1], box[3] + off[1])
+    weights = geometry = None
+    if grown is not None and len(grown[0]):
+        weights, geometry, areas = _grow_weights(
+            pts + off, box_img, ident, grown,
+            rounded_area if rounded_area is not None else {}, room)
+        if rounded_area is not None:  # the mothers' grown areas
+            rounded_area.update({i: areas[i] for i, k in zip(grown[0].tolist(), grown[2],
+                                                              strict=True) if k == 0})
     labels, truth, _, g, seeds_of_label, full = _tissue_from_points(
-        pts + off, box_img, shape, membrane_width, edge_epsilon, order=rng.permutation
+        pts + off, box_img, shape, membrane_width, edge_epsilon, order=rng.permutation,
+        weights=weights, geometry=geometry,
     )
     cells = truth.drop(columns=[SEED_Y, SEED_X]).assign(
         **{C.FRAME: t, "cell": ident[seeds_of_label]}
