@@ -172,10 +172,28 @@ def test_split_keeps_the_membrane_line_layout():
     assert (lab == 0).any()
 
 
-def test_synthetic_movie_without_rounding_is_unchanged():
-    m = proliferating_timelapse((150, 190), n_frames=5, seed=4, sigma_A=0.01)
+def _matched(seg, truth):
+    """Cells of ``seg`` matching a true cell with IoU > 0.5 (one-to-one by construction)."""
+    top = int(truth.max()) + 1
+    both = (seg > 0) & (truth > 0)
+    pairs, n = np.unique(seg[both].astype(np.int64) * top + truth[both], return_counts=True)
+    a_seg = np.bincount(seg.ravel())
+    a_true = np.bincount(truth.ravel())
+    s, t = pairs // top, pairs % top
+    return int((n / (a_seg[s] + a_true[t] - n) > 0.5).sum())
+
+
+def test_synthetic_movie_with_flicker_is_mended_not_damaged():
+    # without rounding the mitosis step finds nothing; the frames around mend the frames
+    # where a junction faded
+    m = proliferating_timelapse((150, 190), n_frames=5, seed=4, sigma_A=0.01,
+                                junction_gain=(0.4, 1.0), junction_fade=0.1)
     out = list(segment_stack(m.images))
-    assert _unchanged(out, list(segment_stack(m.images, temporal=False)))
+    alone = list(segment_stack(m.images, temporal=False))
+    got = sum(_matched(s, t) for s, t in zip(out, m.labels, strict=True))
+    base = sum(_matched(s, t) for s, t in zip(alone, m.labels, strict=True))
+    assert got > base
+    assert _unchanged(out[:1] + out[-1:], alone[:1] + alone[-1:])  # no frame on one side
 
 
 def test_inputs_are_not_modified():

@@ -1,9 +1,10 @@
 """Segmentation of a stack, streamed frame by frame, :func:`segment_stack`.
 
-With the temporal layer of :mod:`segtopo.segment.mitosis`.
+With the temporal layer of :mod:`segtopo.segment.persist` and :mod:`segtopo.segment.mitosis`.
 
-Imports: the ground floor (``segtopo._validate``) and ``segtopo.segment.frame`` and
-``.mitosis``; never ``pipeline``, ``cli`` or ``report``.
+Imports: the ground floor (``segtopo._validate``, ``segtopo._drift``) and
+``segtopo.segment.frame``, ``.mitosis`` and ``.persist``; never ``pipeline``, ``cli`` or
+``report``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 from segtopo._validate import InputError
 from segtopo.segment.frame import _segment_defaults, _segment_image
 from segtopo.segment.mitosis import _MitosisTracker, _shift_labels
+from segtopo.segment.persist import _mend
 
 
 def _frame_shift(a: np.ndarray, b: np.ndarray) -> tuple[int, int]:
@@ -37,7 +39,7 @@ def _frame_shift(a: np.ndarray, b: np.ndarray) -> tuple[int, int]:
 
 def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: bool = True,
                   **kwargs) -> Iterator[np.ndarray]:
-    """Segment a stack frame by frame, streaming (two frames of labels in memory at most).
+    """Segment a stack frame by frame, streaming (three frames of labels in memory at most).
 
     Parameters
     ----------
@@ -45,9 +47,10 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
         The frames, e.g. ``segtopo.io.iter_frames(path)`` or a 3D array (its
         first axis is iterated), in time order.
     temporal : bool
-        Treat the frames as a time-lapse and recover daughters of dividing cells that the
-        single-frame segmentation merged with a neighbour (see *Mitotic daughters* below).
-        False segments every frame on its own, exactly as :func:`segment`.
+        Treat the frames as a time-lapse: each frame is mended by the frames before and
+        after it (see *Frames around* below), and daughters of dividing cells that the
+        single-frame segmentation merged with a neighbour are recovered (see *Mitotic
+        daughters*). False segments every frame on its own, exactly as :func:`segment`.
     carry_correction : bool
         With one correction mask per frame: a frame whose mask is empty (all 0) takes the
         marks of the last frame that had some, moved by the drift of the tissue between
@@ -74,6 +77,19 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
     -----
     The drift of the tissue between frames (for the mitosis step and carried corrections)
     is measured once per frame by phase correlation of the raw frames.
+
+    *Frames around* (``temporal=True``). A frame is final once the next one is segmented
+    (one frame of delay, three frames of labels in memory). Moved by the drift of the
+    tissue, the previous frame (final) and the next one (as segmented) mend it where they
+    agree against it (:mod:`segtopo.segment.persist`): a cell that holds most of two or
+    more cells of the next frame is split again along its ridge map when it also holds
+    two or more of the previous frame (a junction that faded for this frame), or when its
+    own image shows a ridge where the next frame parts it (a weak junction read as none;
+    a dividing mother shows no membrane where its daughters will part); cells that lie
+    mostly in one cell of the previous frame and in one cell of the next one are merged
+    (a membrane seen for this frame only; a division is never undone, its daughters are
+    apart in the next frame). The last frame, and frames with corrections or seeds, are
+    left as segmented; the first one only has the next frame and its ridges.
 
     *Mitotic daughters* (``temporal=True``). A cell about to divide rounds up: in a
     projection of the apical junctions its outline becomes large and round. When it
@@ -103,8 +119,7 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
        holds 0.3 to 0.7 of the mother's area.
 
     Frames with a correction mask or user seeds are never split (they are
-    authoritative). Synthetic time-lapses, whose cells divide without rounding, are
-    unchanged. On the real wing-disc time-lapse (``wing_disc_16bit_timelapse``) one cell
+    authoritative). On the real wing-disc time-lapse (``wing_disc_16bit_timelapse``) one cell
     in 11 frames is split, the daughter of the visible division, which tracking then
     finds.
 
@@ -228,10 +243,41 @@ def temporal_pass(segmented: Iterable[tuple], *, temporal: bool = True) -> Itera
     -----
     The temporal layer carries a state from frame to frame (the previous labels, the cells
     seen growing, the cells in mitosis) that reaches back over the whole movie, so it runs
-    once, in order. It is cheap: the costly pairwise part, the drift between raw frames, is
+    once, in order; it yields a frame once the next one has come (one frame of delay). It is cheap: the costly pairwise part, the drift between raw frames, is
     measured by :func:`segment_frames` (on the workers).
     """
-    mitosis = _MitosisTracker() if temporal else None
-    for lab, ridge, shift, fixed in segmented:
-        yield lab if mitosis is None else mitosis.step(lab, ridge, split=not fixed,
-                                                       shift=shift)
+    if not temporal:
+        for lab, *_ in segmented:
+            yield lab
+        return
+    mitosis = _MitosisTracker()
+    prev = pending = None  # the last final labels; the frame waiting for its next one
+    for item in segmented:
+        if pending is not None:
+            prev = _final(pending, prev, item, mitosis)
+            yield prev
+        pending = item
+    if pending is not None:
+        yield _final(pending, prev, None, mitosis)
+
+
+def _final(item, prev, nxt, mitosis):
+    """The final labels of a frame, from its own, the previous final and the next ones.
+
+    First the frames around mend it (:mod:`segtopo.segment.persist`: a junction faded for
+    this frame only is kept, a membrane seen in this frame only is dropped), then the
+    mitosis step splits daughters merged with a neighbour.
+    """
+    lab, ridge, shift, fixed = item
+    if not fixed and nxt is not None and lab.shape == nxt[0].shape:
+        from segtopo._drift import estimate_drift
+
+        if prev is not None and prev.shape == lab.shape:
+            step_in = shift if shift is not None else estimate_drift(prev, lab)
+            before = _shift_labels(prev, int(round(step_in[0])), int(round(step_in[1])))
+        else:  # the first frame: only the next one and the image's own ridges speak
+            before = np.zeros_like(lab)
+        step_out = nxt[2] if nxt[2] is not None else estimate_drift(lab, nxt[0])
+        after = _shift_labels(nxt[0], -int(round(step_out[0])), -int(round(step_out[1])))
+        lab, *_ = _mend(lab, before, after, ridge)
+    return mitosis.step(lab, ridge, split=not fixed, shift=shift)

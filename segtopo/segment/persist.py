@@ -1,0 +1,202 @@
+"""Junctions that fade for one frame, membranes seen for one frame (the temporal layer).
+
+A junction whose signal fades for one frame (real junctions flicker) makes the single-frame
+segmentation merge two cells in that frame only; the tracker then reads the merge and the
+separation in the next frame as a division. A membrane that shows inside a cell for one
+frame (noise, a fold) does the reverse. With the previous frame (already final) and the
+next one (segmented on its own), both moved by the drift of the tissue, each frame is
+mended where the two frames around it agree against it:
+
+* *a faded junction is kept*: a cell that holds most of two (or more) cells of the next
+  frame is split again by a marker watershed of its ridge map when it also holds two (or
+  more) cells of the previous frame (seeded by their cores), or when its ridge map shows a
+  membrane where the next frame parts it (seeded by the next cells' cores): a weak
+  junction the single frame read as none;
+* *a one-frame membrane is dropped*: two touching cells that both lie mostly in one cell of
+  the previous frame and in one cell of the next frame are merged. A division never looks
+  like that: its daughters stay apart in the next frame.
+
+Imports: ``segtopo.segment.watershed`` only; never ``pipeline``, ``cli`` or ``report``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from segtopo.segment.watershed import _add_lines, _cores
+
+_HELD = 0.6  # a cell of a frame around lies in a cell of this frame for >= this share
+_COVER = 0.8  # the cells around held by one cell cover >= this share of it
+_MIN_SHARE = 0.2  # ... each at least this share of it
+_RIDGE_SEEN = 0.45  # a boundary with this much of the membranes' ridge (over the interior)
+
+
+class _Overlap:
+    """Pixel counts of every (cell of ``lab``, cell of ``other``) overlap, and the areas.
+
+    ``c``, ``o``, ``n``: the overlapping pairs and their shared pixels; ``area_c`` and
+    ``area_o`` (index = label) the areas of the cells of ``lab`` and of the part of each
+    cell of ``other`` in view. One bincount over the pixels.
+    """
+
+    def __init__(self, lab: np.ndarray, other: np.ndarray):
+        top_c, top_o = int(lab.max(initial=0)) + 1, int(other.max(initial=0)) + 1
+        both = (lab > 0) & (other > 0)
+        counts = np.bincount(lab[both].astype(np.int64) * top_o + other[both],
+                             minlength=top_c * top_o)
+        codes = np.flatnonzero(counts)
+        self.c, self.o, self.n = codes // top_o, codes % top_o, counts[codes]
+        self.area_c = np.bincount(lab.ravel(), minlength=top_c)
+        self.area_o = np.bincount(other.ravel(), minlength=top_o)
+
+    def held(self) -> dict:
+        """Per cell of ``lab``: the cells of ``other`` lying mostly in it, when they fill it.
+
+        ``{cell: sorted array of other cells}`` for the cells that hold two or more cells
+        of ``other`` (each >= ``_HELD`` of its part in view inside the cell, and >=
+        ``_MIN_SHARE`` of the cell) covering together >= ``_COVER`` of it.
+        """
+        c, o, n = self.c, self.o, self.n
+        ok = (n >= _HELD * self.area_o[o]) & (n >= _MIN_SHARE * self.area_c[c])
+        c, o, n = c[ok], o[ok], n[ok]
+        count = np.bincount(c, minlength=self.area_c.size)
+        cover = np.bincount(c, weights=n, minlength=self.area_c.size)
+        good = (count >= 2) & (cover >= _COVER * np.maximum(self.area_c, 1))
+        sel = good[c]
+        out = {}
+        for cell, other in zip(c[sel].tolist(), o[sel].tolist(), strict=True):
+            out.setdefault(cell, []).append(other)
+        return {k: np.sort(np.asarray(v, np.int64)) for k, v in out.items()}
+
+    def home(self) -> np.ndarray:
+        """Per cell of ``lab`` (index = label): the cell of ``other`` holding >= ``_HELD`` of
+        it, 0 when none does."""
+        c, o, n = self.c, self.o, self.n
+        h = np.zeros(self.area_c.size, np.int64)
+        keep = n >= _HELD * self.area_c[c]  # at most one cell of other holds more than half
+        h[c[keep]] = o[keep]
+        return h
+
+
+def _mend(lab: np.ndarray, before: np.ndarray, after: np.ndarray, ridge):
+    """``lab`` mended by the frames around it: one-frame membranes dropped, faded junctions
+    split again. ``before`` / ``after``: the labels of the previous / next frame moved onto
+    ``lab``; ``ridge`` the ``(ridge map, core radius, lines)`` of ``lab``'s segmentation.
+    Returns the labels (``lab`` itself when nothing changed), the numbers of merges and of
+    splits."""
+    lab, merged = _merge_flashes(lab, _Overlap(lab, before), _Overlap(lab, after))
+    ob, oa = _Overlap(lab, before), _Overlap(lab, after)
+    lab, split = _split_faded(lab, before, after, ob, oa, ridge)
+    return lab, merged, split
+
+
+def _ridge_levels(lab: np.ndarray, g: np.ndarray, r: int):
+    """Median ridge value on the cells' boundaries and inside their cores."""
+    edge = np.zeros(lab.shape, bool)
+    dx = lab[:, 1:] != lab[:, :-1]
+    dy = lab[1:, :] != lab[:-1, :]
+    edge[:, 1:] |= dx
+    edge[1:, :] |= dy
+    inner = _cores(lab, max(1, r)) > 0
+    if not edge.any() or not inner.any():
+        return np.inf, np.inf
+    return float(np.median(g[edge])), float(np.median(g[inner]))
+
+
+def _split_faded(lab, before, after, ob, oa, ridge):
+    """Split the cells of ``lab`` that the frames around see as two (or more) cells.
+
+    ``before`` / ``after``: the previous / next frame's labels moved onto ``lab``, ``ob``
+    / ``oa`` their :class:`_Overlap` with it. A cell is split when it holds two or more
+    cells of the next frame and either of the previous frame too (seeded by the previous
+    cells' cores), or its image shows a ridge along the boundary the next frame draws
+    through it: the ridge map there (its 3 x 3 maximum, for a boundary a pixel off)
+    averages >= ``_RIDGE_SEEN`` of the way from the cells' interior to their membranes
+    (seeded by the next cells' cores). A dividing mother shows no membrane where its
+    daughters will part. Returns the labels (a copy when a cell was split) and the number
+    of cells split.
+    """
+    from skimage.segmentation import watershed
+
+    next_held = oa.held()
+    if not next_held:
+        return lab, 0
+    prev_held = ob.held()
+    g, r, lines = ridge
+    membrane, inside = _ridge_levels(lab, g, r)
+    boxes = ndi.find_objects(lab)
+    out = lab.copy()
+    top = int(lab.max())
+    n_split = 0
+    for c in sorted(next_held):
+        sl = tuple(slice(max(0, s.start - 1), min(n, s.stop + 1))
+                   for s, n in zip(boxes[c - 1], lab.shape, strict=True))
+        cm = lab[sl] == c
+        if c in prev_held:
+            held, source = prev_held[c], before[sl]
+        else:
+            held, source = next_held[c], after[sl]
+            part_of = np.where(cm & np.isin(source, held), source, 0)
+            cut = np.zeros(cm.shape, bool)  # the next frame's boundary inside the cell
+            for a_, b_ in ((part_of[:, 1:], part_of[:, :-1]), (part_of[1:, :], part_of[:-1, :])):
+                d = (a_ != b_) & (a_ > 0) & (b_ > 0)
+                if a_.shape[1] != part_of.shape[1]:
+                    cut[:, 1:] |= d
+                else:
+                    cut[1:, :] |= d
+            if not cut.any() or not np.isfinite(membrane) or membrane <= inside:
+                continue
+            seen = ndi.maximum_filter(g[sl], size=3)[cut].mean()
+            if (seen - inside) / (membrane - inside) < _RIDGE_SEEN:
+                continue
+        cores = _cores(np.where(np.isin(source, held), source, 0), max(1, r))
+        markers = np.where(cm, np.searchsorted(held, cores) + 1, 0) * np.isin(cores, held)
+        if len(np.unique(markers[markers > 0])) < 2:
+            continue
+        parts = watershed(g[sl], markers, mask=cm)
+        w = out[sl]
+        ids = np.unique(parts[parts > 0])
+        for k, part in enumerate(ids[1:].tolist()):  # the first part keeps the label
+            w[parts == part] = top + 1 + k
+        top += len(ids) - 1
+        if lines:
+            mine = np.where(cm, w, 0)
+            w[cm & (_add_lines(mine) == 0)] = 0
+        n_split += 1
+    return (out, n_split) if n_split else (lab, 0)
+
+
+def _merge_flashes(lab, ob, oa):
+    """Merge the cells of ``lab`` that lie in one cell of the previous and of the next frame.
+
+    ``ob`` / ``oa``: the :class:`_Overlap` of ``lab`` with the previous / next frame. The
+    pieces (two or more) of one cell of both frames around are made one cell again, with
+    the 1-pixel line between them (if any). Returns the labels (a copy when cells were
+    merged) and the number of cells merged away.
+    """
+    hb, ha = ob.home(), oa.home()
+    both = np.flatnonzero((hb > 0) & (ha > 0))
+    if both.size < 2:
+        return lab, 0
+    key = hb[both] * (int(ha.max()) + 1) + ha[both]
+    keys, first, count = np.unique(key, return_index=True, return_counts=True)
+    if not (count >= 2).any():
+        return lab, 0
+    idx = np.searchsorted(keys, key)
+    multi = count[idx] >= 2
+    to = np.arange(hb.size)
+    to[both[multi]] = both[first[idx]][multi]  # every piece -> the first of its group
+    merged = np.flatnonzero(to != np.arange(hb.size))
+    out = to[lab].astype(lab.dtype)
+    if (lab == 0).any():  # a 1-pixel line between two pieces now one cell joins it
+        pad = np.pad(lab, 1)
+        nb = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
+        big = np.iinfo(nb.dtype).max
+        mapped = to[nb]
+        lo = np.where(nb > 0, mapped, big).min(axis=0)
+        hi = mapped.max(axis=0)
+        parted = np.where(nb > 0, nb, big).min(axis=0) != nb.max(axis=0)
+        part = (lab == 0) & (hi > 0) & (lo == hi) & parted & np.isin(hi, to[merged])
+        out[part] = hi[part]
+    return out, int(merged.size)
