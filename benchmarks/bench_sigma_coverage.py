@@ -1,6 +1,12 @@
 """Coverage of lambda: is the fitted exponent within 2 standard errors of the truth?
 
-Run: python benchmarks/bench_sigma_coverage.py [--no-images] [--few]
+Run: python benchmarks/bench_sigma_coverage.py [--no-images] [--few] [--rounding-flicker]
+[--no-temporal]
+
+``--rounding-flicker``: the movies with mitotic rounding (``mitotic_rounding=(1.4, 2, 3)``)
+and junction flicker (gain in [0.4, 1] per junction and frame, 6 % faded to a tenth), as
+real movies show them; ``--no-temporal`` segments them frame by frame (the baseline of the
+temporal layer of ``segment_stack``).
 
 For 10 seeds, a synthetic proliferating movie (``synthetic.proliferating_timelapse``, 300 x 360
 px, 12 frames, sigma_n = 0.002 exp(0.4 n) per frame) is tracked (from its ground-truth labels,
@@ -36,11 +42,17 @@ def fit(tracks, divisions):
     return stats.fit_sigma(stats.sigma_table(tracks, divisions))
 
 
-def main(images=True, seeds=range(10)):
+ROUNDING = (1.4, 2.0, 3.0)
+FLICKER = {"junction_gain": (0.4, 1.0), "junction_fade": 0.06}
+
+
+def main(images=True, seeds=range(10), real=False, temporal=True):
     rows = []
     t0 = time.perf_counter()
+    extra = {"mitotic_rounding": ROUNDING, **FLICKER} if real else {}
     for seed in seeds:
-        m = synthetic.proliferating_timelapse((300, 360), n_frames=12, seed=seed, render=images)
+        m = synthetic.proliferating_timelapse((300, 360), n_frames=12, seed=seed, render=images,
+                                              **extra)
         lam = m.law["lambda"]
         sources = {"truth": (m.tracks, m.divisions)}
         # the synthetic cells divide without rounding up: divisions are confirmed by
@@ -50,7 +62,8 @@ def main(images=True, seeds=range(10)):
         if images:
             from segtopo.segment import segment_stack
 
-            res_img = track(segment_stack(m.images), division_evidence="persistence")
+            res_img = track(segment_stack(m.images, temporal=temporal),
+                            division_evidence="persistence")
             sources["tracked_images"] = (res_img.tracks, res_img.divisions)
         for name, (tr, dv) in sources.items():
             f = fit(tr, dv)
@@ -65,7 +78,9 @@ def main(images=True, seeds=range(10)):
               f"mean SE {g['lambda_se'].mean():.3f}, mean z {g['z'].mean():+.2f}, "
               f"divisions per movie {g['divisions'].mean():.0f}")
     print(f"({time.perf_counter() - t0:.0f} s)")
-    out = Path(__file__).resolve().parent / "results" / "sigma_coverage.csv"
+    name = "sigma_coverage" + ("_rounding_flicker" if real else "") + (
+        "" if temporal else "_frame_by_frame")
+    out = Path(__file__).resolve().parent / "results" / f"{name}.csv"
     write_csv(out, table)
     print(f"wrote {out}")
 
@@ -108,4 +123,5 @@ if __name__ == "__main__":
     if "--few" in sys.argv:
         few()
     else:
-        main(images="--no-images" not in sys.argv)
+        main(images="--no-images" not in sys.argv, real="--rounding-flicker" in sys.argv,
+             temporal="--no-temporal" not in sys.argv)

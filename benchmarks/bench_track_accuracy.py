@@ -1,10 +1,17 @@
 """Tracking accuracy on synthetic time-lapses, scored with py-ctcmetrics (CTC TRA, DET, BC(1)).
 
-Run: python benchmarks/bench_track_accuracy.py [n_seeds] [--flicker]  (default 6, about 6 minutes)
+Run: python benchmarks/bench_track_accuracy.py [n_seeds] [--flicker] [--rounding]
+[--evidence auto|mitotic|persistence] [--no-temporal]  (default 6 seeds, about 6 minutes)
 
 ``--flicker`` renders the movies with junction flicker as real junctions show it: each
 junction's brightness drawn per frame in [0.4, 1], and 6 % of the junctions faded to a tenth
 for the frame (``proliferating_timelapse(junction_gain=(0.4, 1), junction_fade=0.06)``).
+``--rounding`` gives the mothers mitotic rounding (``mitotic_rounding=ROUNDING``: 1.4, 2 and
+3 x their area in the three frames before the division, as far as the tissue's structure
+allows). ``--evidence`` is the division evidence of ``track`` (default persistence: the
+synthetic mothers rarely reach the 2.5 x of the mitotic evidence). ``--no-temporal`` segments
+the images frame by frame (``segment_stack(temporal=False)``), the baseline of the temporal
+layer.
 
 Each seed: ``synthetic.proliferating_timelapse((300, 360), n_frames=10, sigma_A=0.002,
 sigma_lambda=0.5)`` (about 100 divisions), tracked (1) from its ground-truth labels and (2)
@@ -30,20 +37,27 @@ from segtopo.track import track
 from segtopo.track.folders import confirmed_lineage
 
 
-def score(frames_iter, gt_dir, work):
+ROUNDING = (1.4, 2.0, 3.0)
+FLICKER = {"junction_gain": (0.4, 1.0), "junction_fade": 0.06}
+
+
+def score(frames_iter, gt_dir, work, evidence="persistence"):
     """Scores of every division call, and of the confirmed ones (``res_track.txt``)."""
     frames = []
-    # synthetic cells divide without rounding up: confirmation by persistence
     res = track(frames_iter, on_frame=lambda t, f: frames.append(f), frame_ids="ctc",
-                division_evidence="persistence")
+                division_evidence=evidence)
     lineage.write_ctc(work / "all", frames, res.tracks)
     lineage.write_ctc(work / "confirmed", frames, confirmed_lineage(res.tracks, res.divisions))
     return (lineage.evaluate_ctc(work / "all", gt_dir),
             lineage.evaluate_ctc(work / "confirmed", gt_dir))
 
 
-def main(n_seeds=6, flicker=False):
-    extra = {"junction_gain": (0.4, 1.0), "junction_fade": 0.06} if flicker else {}
+def main(n_seeds=6, flicker=False, rounding=False, evidence=None, temporal=True):
+    extra = dict(FLICKER) if flicker else {}
+    if rounding:
+        extra["mitotic_rounding"] = ROUNDING
+    if evidence is None:  # the synthetic rounding is too weak for the mitotic evidence
+        evidence = "persistence"
     rows = []
     for seed in range(n_seeds):
         m = synthetic.proliferating_timelapse((300, 360), n_frames=10, seed=seed,
@@ -54,8 +68,10 @@ def main(n_seeds=6, flicker=False):
             lineage.write_ctc(tmp / "self", list(m.track_id_frames()), m.tracks)
             runs = {"ground truth (reference)": lineage.evaluate_ctc(tmp / "self", tmp / "gt")}
             for name, frames in (("GT labels", m.labels),
-                                 ("noisy images", segment_stack(m.images))):
-                every, confirmed = score(frames, tmp / "gt", tmp / name.replace(" ", "_"))
+                                 ("noisy images", segment_stack(m.images,
+                                                                temporal=temporal))):
+                every, confirmed = score(frames, tmp / "gt", tmp / name.replace(" ", "_"),
+                                         evidence)
                 runs[f"from {name}, all calls"] = every
                 runs[f"from {name}, confirmed"] = confirmed
         for name, s in runs.items():
@@ -67,12 +83,19 @@ def main(n_seeds=6, flicker=False):
         print(f"{name:25s}: TRA {g['TRA'].mean():.4f}  DET {g['DET'].mean():.4f}  divisions "
               f"tp {tp} fp {fp} fn {fn}  precision {tp / max(tp + fp, 1):.3f}  recall "
               f"{tp / max(tp + fn, 1):.3f}  F1 {f1:.3f}")
-    name = "track_accuracy_flicker.csv" if flicker else "track_accuracy.csv"
-    out = Path(__file__).resolve().parent / "results" / name
-    write_csv(out, table)
+    name = "track_accuracy" + ("_rounding" if rounding else "") + ("_flicker" if flicker else "")
+    if evidence != "persistence":
+        name += f"_{evidence}"
+    if not temporal:
+        name += "_frame_by_frame"
+    out = Path(__file__).resolve().parent / "results" / f"{name}.csv"
+    write_csv(out, table.assign(evidence=evidence, temporal=temporal))
     print(f"wrote {out}")
 
 
 if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if a != "--flicker"]
-    main(int(args[0]) if args else 6, flicker="--flicker" in sys.argv)
+    argv = sys.argv[1:]
+    ev = argv[argv.index("--evidence") + 1] if "--evidence" in argv else None
+    args = [a for a in argv if not a.startswith("--") and a != ev]
+    main(int(args[0]) if args else 6, flicker="--flicker" in argv,
+         rounding="--rounding" in argv, evidence=ev, temporal="--no-temporal" not in argv)

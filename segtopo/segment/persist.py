@@ -85,8 +85,10 @@ def _mend(lab: np.ndarray, before: np.ndarray, after: np.ndarray, ridge):
     ``lab``; ``ridge`` the ``(ridge map, core radius, lines)`` of ``lab``'s segmentation.
     Returns the labels (``lab`` itself when nothing changed), the numbers of merges and of
     splits."""
-    lab, merged = _merge_flashes(lab, _Overlap(lab, before), _Overlap(lab, after))
     ob, oa = _Overlap(lab, before), _Overlap(lab, after)
+    lab, merged = _merge_flashes(lab, ob, oa)
+    if merged:
+        ob, oa = _Overlap(lab, before), _Overlap(lab, after)
     lab, split = _split_faded(lab, before, after, ob, oa, ridge)
     return lab, merged, split
 
