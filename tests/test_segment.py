@@ -382,9 +382,12 @@ def test_segment_stack_streams_frames_like_segment(tissue):
             seen.append(1)
             yield f
 
-    it = segment_stack(gen(), cell_diameter=25)
+    next(segment_stack(gen(), cell_diameter=25))
+    assert len(seen) == 2  # lazy: the temporal layer reads one frame ahead, no more
+    seen.clear()
+    it = segment_stack(gen(), cell_diameter=25, temporal=False)
     first = next(it)
-    assert len(seen) == 1  # lazy: one frame read per label image
+    assert len(seen) == 1  # frame by frame: one frame read per label image
     assert np.array_equal(first, segment(image, cell_diameter=25))
     rest = list(it)
     assert len(rest) == 2

@@ -193,7 +193,7 @@ def test_synthetic_movie_with_flicker_is_mended_not_damaged():
     got = sum(_matched(s, t) for s, t in zip(out, m.labels, strict=True))
     base = sum(_matched(s, t) for s, t in zip(alone, m.labels, strict=True))
     assert got > base
-    assert _unchanged(out[:1] + out[-1:], alone[:1] + alone[-1:])  # no frame on one side
+    assert _unchanged(out[-1:], alone[-1:])  # the last frame has no next one
 
 
 def test_inputs_are_not_modified():

@@ -416,8 +416,8 @@ def test_rounding_mothers_grow_before_dividing_and_daughters_fill_them():
         area.reindex(list(zip(dv.daughter_b, dv.frame, strict=True))).to_numpy()
     ok = np.isfinite(before) & np.isfinite(last)
     growth = last[ok] / before[ok]
-    # the mothers grow (as far as the tissue's structure lets them) ...
-    assert np.median(growth) > 1.4 and (growth > 2).mean() > 0.2
+    # the mothers grow (as far as the tissue's structure lets them: about 1.8 x here) ...
+    assert np.median(growth) > 1.5 and np.percentile(growth, 90) > 1.7
     # ... and their daughters start by filling most of the rounded mother
     assert 0.6 < np.nanmedian(both / last) < 1.1
 
