@@ -27,7 +27,7 @@ from scipy import ndimage as ndi
 from segtopo.segment.watershed import _add_lines, _cores
 
 _HELD = 0.6  # a cell of a frame around lies in a cell of this frame for >= this share
-_COVER = 0.8  # the cells around held by one cell cover >= this share of it
+_COVER = 0.7  # the cells around held by one cell cover >= this share of it
 _MIN_SHARE = 0.2  # ... each at least this share of it
 _RIDGE_SEEN = 0.45  # a boundary with this much of the membranes' ridge (over the interior)
 
@@ -58,16 +58,23 @@ class _Overlap:
         ``_MIN_SHARE`` of the cell) covering together >= ``_COVER`` of it.
         """
         c, o, n = self.c, self.o, self.n
-        ok = (n >= _HELD * self.area_o[o]) & (n >= _MIN_SHARE * self.area_c[c])
+        inside = n >= _HELD * self.area_o[o]
+        cover = np.bincount(c[inside], weights=n[inside], minlength=self.area_c.size)
+        ok = inside & (n >= _MIN_SHARE * self.area_c[c])
         c, o, n = c[ok], o[ok], n[ok]
         count = np.bincount(c, minlength=self.area_c.size)
-        cover = np.bincount(c, weights=n, minlength=self.area_c.size)
         good = (count >= 2) & (cover >= _COVER * np.maximum(self.area_c, 1))
         sel = good[c]
         out = {}
         for cell, other in zip(c[sel].tolist(), o[sel].tolist(), strict=True):
             out.setdefault(cell, []).append(other)
         return {k: np.sort(np.asarray(v, np.int64)) for k, v in out.items()}
+
+    def parted(self) -> np.ndarray:
+        """Per cell of ``lab`` (index = label): two or more cells of ``other`` hold >=
+        ``_MIN_SHARE`` of it each (wherever the rest of them lies)."""
+        big = self.n >= _MIN_SHARE * self.area_c[self.c]
+        return np.bincount(self.c[big], minlength=self.area_c.size) >= 2
 
     def home(self) -> np.ndarray:
         """Per cell of ``lab`` (index = label): the cell of ``other`` holding >= ``_HELD`` of
@@ -111,9 +118,9 @@ def _split_faded(lab, before, after, ob, oa, ridge):
 
     ``before`` / ``after``: the previous / next frame's labels moved onto ``lab``, ``ob``
     / ``oa`` their :class:`_Overlap` with it. A cell is split when it holds two or more
-    cells of the next frame and either of the previous frame too (seeded by the previous
-    cells' cores), or its image shows a ridge along the boundary the next frame draws
-    through it: the ridge map there (its 3 x 3 maximum, for a boundary a pixel off)
+    cells of the previous frame and two or more cells of the next frame hold a share of
+    it each (seeded by the previous cells' cores), or when it holds two or more cells of
+    the next frame and its image shows a ridge along the boundary they draw through it: the ridge map there (its 3 x 3 maximum, for a boundary a pixel off)
     averages >= ``_RIDGE_SEEN`` of the way from the cells' interior to their membranes
     (seeded by the next cells' cores). A dividing mother shows no membrane where its
     daughters will part. Returns the labels (a copy when a cell was split) and the number
@@ -121,17 +128,17 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     """
     from skimage.segmentation import watershed
 
-    next_held = oa.held()
-    if not next_held:
+    next_held, parted = oa.held(), oa.parted()
+    prev_held = {c: v for c, v in ob.held().items() if parted[c]}
+    if not next_held and not prev_held:
         return lab, 0
-    prev_held = ob.held()
     g, r, lines = ridge
     membrane, inside = _ridge_levels(lab, g, r)
     boxes = ndi.find_objects(lab)
     out = lab.copy()
     top = int(lab.max())
     n_split = 0
-    for c in sorted(next_held):
+    for c in sorted(set(next_held) | set(prev_held)):
         sl = tuple(slice(max(0, s.start - 1), min(n, s.stop + 1))
                    for s, n in zip(boxes[c - 1], lab.shape, strict=True))
         cm = lab[sl] == c
