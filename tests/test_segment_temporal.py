@@ -123,7 +123,14 @@ def test_enlarged_elongated_cell_is_not_taken_for_a_rounded_one(monkeypatch, mot
     images = [render_membrane(f, seed=i) for i, f in enumerate(frames)]
     _given_labels(monkeypatch, frames)
     out = list(segment_stack(images, cell_diameter=20))
-    assert _unchanged(out[:2], frames[:2])
+    assert _unchanged(out[:1], frames[:1])
+    # frame 1 as given, or its merge of three cells split back into frame 0's cells (the
+    # frames-around step: frame 0 and frame 2 show them apart)
+    changed = np.unique(out[1][out[1] != frames[1]])
+    for c in changed[changed > 0].tolist():
+        cell = out[1] == c
+        best = np.bincount(frames[0][cell]).argmax()
+        assert (cell & (frames[0] == best)).sum() / (cell | (frames[0] == best)).sum() > 0.7
     assert _same_cell(out[2], up, nb) != split
     if not split:
         assert np.array_equal(out[2], frames[2])
