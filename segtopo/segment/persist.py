@@ -16,7 +16,7 @@ mended where the two frames around it agree against it:
   the previous frame and in one cell of the next frame are merged. A division never looks
   like that: its daughters stay apart in the next frame.
 
-Imports: ``segtopo.segment.watershed`` only; never ``pipeline``, ``cli`` or ``report``.
+Imports: ``segtopo.segment.watershed`` and ``.mitosis`` (what a rounded cell is); never ``pipeline``, ``cli`` or ``report``.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage as ndi
 
+from segtopo.segment.mitosis import _MITOTIC_AREA, _ROUND, _circularity
 from segtopo.segment.watershed import _add_lines, _cores
 
 _HELD = 0.6  # a cell of a frame around lies in a cell of this frame for >= this share
@@ -70,12 +71,6 @@ class _Overlap:
             out.setdefault(cell, []).append(other)
         return {k: np.sort(np.asarray(v, np.int64)) for k, v in out.items()}
 
-    def parted(self) -> np.ndarray:
-        """Per cell of ``lab`` (index = label): two or more cells of ``other`` hold >=
-        ``_MIN_SHARE`` of it each (wherever the rest of them lies)."""
-        big = self.n >= _MIN_SHARE * self.area_c[self.c]
-        return np.bincount(self.c[big], minlength=self.area_c.size) >= 2
-
     def home(self) -> np.ndarray:
         """Per cell of ``lab`` (index = label): the cell of ``other`` holding >= ``_HELD`` of
         it, 0 when none does."""
@@ -118,9 +113,9 @@ def _split_faded(lab, before, after, ob, oa, ridge):
 
     ``before`` / ``after``: the previous / next frame's labels moved onto ``lab``, ``ob``
     / ``oa`` their :class:`_Overlap` with it. A cell is split when it holds two or more
-    cells of the previous frame and two or more cells of the next frame hold a share of
-    it each (seeded by the previous cells' cores), or when it holds two or more cells of
-    the next frame and its image shows a ridge along the boundary they draw through it: the ridge map there (its 3 x 3 maximum, for a boundary a pixel off)
+    cells of the next frame and of the previous frame too (seeded by the previous cells'
+    cores), or its image shows a ridge along the boundary the next frame draws through
+    it: the ridge map there (its 3 x 3 maximum, for a boundary a pixel off)
     averages >= ``_RIDGE_SEEN`` of the way from the cells' interior to their membranes
     (seeded by the next cells' cores). A dividing mother shows no membrane where its
     daughters will part. Returns the labels (a copy when a cell was split) and the number
@@ -128,17 +123,26 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     """
     from skimage.segmentation import watershed
 
-    next_held, parted = oa.held(), oa.parted()
-    prev_held = {c: v for c, v in ob.held().items() if parted[c]}
-    if not next_held and not prev_held:
+    next_held = oa.held()
+    if not next_held:
         return lab, 0
+    prev_held = {c: v for c, v in ob.held().items() if c in next_held}
     g, r, lines = ridge
     membrane, inside = _ridge_levels(lab, g, r)
     boxes = ndi.find_objects(lab)
     out = lab.copy()
     top = int(lab.max())
     n_split = 0
-    for c in sorted(set(next_held) | set(prev_held)):
+    # a rounded cell (enlarged and round, as a mitotic mother is) is never split: the
+    # frames around part it because it divides, or because it grew out of two pieces
+    cand = np.array(sorted(set(next_held) | set(prev_held)), np.int64)
+    if cand.size:
+        area = np.bincount(lab.ravel(), minlength=int(lab.max()) + 1)
+        big = cand[area[cand] >= _MITOTIC_AREA * np.median(area[1:][area[1:] > 0])]
+        if big.size:
+            rounded = set(big[_circularity(lab, big) >= _ROUND].tolist())
+            cand = np.array([c for c in cand.tolist() if c not in rounded], np.int64)
+    for c in cand.tolist():
         sl = tuple(slice(max(0, s.start - 1), min(n, s.stop + 1))
                    for s, n in zip(boxes[c - 1], lab.shape, strict=True))
         cm = lab[sl] == c
