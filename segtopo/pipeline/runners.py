@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import threading
 import time
@@ -227,13 +228,20 @@ def _labels_output(stack: Stack, folder: Path, kw: dict) -> Path:
     return folder / _LABEL_FILES[fmt]
 
 
-def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
+def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None, stream=None) -> list[str]:
+    """Segment a raw stack into ``labels.tif`` (or ``labels.ome.zarr``).
+
+    ``pool``: spread windows of frames over workers (:mod:`segtopo.pipeline.frames`);
+    ``stream``: a :class:`segtopo.pipeline.frames.Broadcast` given every frame's labels
+    (int32) as they are made, closed at the end (abandoned if the labels are written
+    again: more labels than uint16 holds).
+    """
     from segtopo.pipeline import frames as F
 
     out = _labels_output(stack, folder, kw)
     submit, in_flight, cluster = (None, 1, False) if pool is None else (*pool, False)[:3]
 
-    def frames():
+    def frames(listeners=None):
         # a time-lapse is segmented as one (streamed): daughters of rounded, dividing cells
         # that a frame merges with a neighbour are split back (segment_stack, temporal=True).
         # Windows of frames are segmented on the workers (with the drift between their
@@ -241,14 +249,22 @@ def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
         tasks = _segment_tasks(stack, kw, window=F.CLUSTER_WINDOW if cluster else F.WINDOW,
                                drift=True)
         windows = F.ordered(submit, F.segment_window, tasks, in_flight=in_flight)
-        yield from F.temporal_pass(windows)
+        for lab in F.temporal_pass(windows):
+            if listeners is not None:
+                listeners.put(np.asarray(lab).astype(np.int32, copy=False))
+            yield lab
 
     try:
-        _write_label_stack(out, frames(), n_frames=stack.n_frames, shape=stack.shape,
+        _write_label_stack(out, frames(stream), n_frames=stack.n_frames, shape=stack.shape,
                            stack=stack)
     except _LabelOverflow:
+        if stream is not None:  # its listeners read the labels from the file instead
+            stream.abandon()
+            stream = None
         _write_label_stack(out, frames(), n_frames=stack.n_frames, shape=stack.shape,
                            dtype=np.uint32, stack=stack)
+    if stream is not None:
+        stream.close()
     return [out.name]
 
 
@@ -263,27 +279,55 @@ def _run_labels(stack: Stack, folder: Path, kw: dict) -> list[str]:
     return [out.name]
 
 
-def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
+def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
+                  labels: Iterable | None = None, measured=None) -> list[str]:
+    """Cell tables of every frame into ``cells.csv``.
+
+    ``labels``: the label frames as they are made (a frame-parallel run streams them from
+    the segmentation); None reads them from the stack's labels output. With ``pool``,
+    chunks of frames go to the workers (they read them from the labels output themselves,
+    unless given). ``measured``: ``(stream, options)``, the workers also make the first
+    step of tracking (:func:`segtopo.track.tracker.measure_frame` with those options), and
+    the measured frames go, in order, to ``stream`` (a ``frames.Broadcast``, then closed).
+    """
     from segtopo.pipeline import frames as F
 
     submit, in_flight = (None, 1) if pool is None else pool[:2]
     mask = _aux_frames(stack.mask, stack.n_frames)
     masks = _per_frame(mask, stack.n_frames)
-    labels = os.fspath(_labels_path(folder))
+    path = os.fspath(_labels_path(folder))
+    given = None if labels is None else iter(labels)
 
     def tasks():
         for a in range(0, stack.n_frames, F.TABLE_CHUNK):
             b = min(a + F.TABLE_CHUNK, stack.n_frames)
             ms = [next(masks) for _ in range(a, b)]
-            yield {"labels": labels, "start": a, "stop": b, "pixel_size": stack.pixel_size,
-                   "masks": None if all(m is None for m in ms) else ms, "options": kw}
+            task = {"start": a, "stop": b, "pixel_size": stack.pixel_size,
+                    "masks": None if all(m is None for m in ms) else ms, "options": kw,
+                    "measure": None if measured is None else measured[1]}
+            if given is None:
+                task["labels"] = path
+            else:  # sent as uint16 when they fit, int32 again on the worker
+                task["frames"] = [F._packed(lab) for lab in itertools.islice(given, b - a)]
+            yield task
 
     # the table is written chunk by chunk as the chunks come, in frame order (the same
     # text as one write of the whole table: same columns, same dtypes, same float format)
-    with atomic_path(folder / "cells.csv") as tmp, open(tmp, "w", newline="") as fh:
-        for i, table in enumerate(F.ordered(submit, F.table_chunk, tasks(),
-                                            in_flight=in_flight)):
-            table.to_csv(fh, index=False, header=i == 0, lineterminator="\n")
+    try:
+        with atomic_path(folder / "cells.csv") as tmp, open(tmp, "w", newline="") as fh:
+            for i, table in enumerate(F.ordered(submit, F.table_chunk, tasks(),
+                                                in_flight=in_flight)):
+                if measured is not None:
+                    table, frames = table
+                    for fr in frames:
+                        measured[0].put(fr)
+                table.to_csv(fh, index=False, header=i == 0, lineterminator="\n")
+    except BaseException:
+        if measured is not None:  # tracking reads the labels from the file instead
+            measured[0].abandon()
+        raise
+    if measured is not None:
+        measured[0].close()
     return ["cells.csv"]
 
 
@@ -301,12 +345,11 @@ def _run_cedh(stack: Stack, folder: Path, kw: dict) -> list[str]:
 _TRACK_FILES = ("tracks.csv", "divisions.csv", "t1.csv", "res_track.txt")
 
 
-def _run_track(stack: Stack, folder: Path, kw: dict) -> list[str]:
+def _run_track(stack: Stack, folder: Path, kw: dict, labels: Iterable | None = None) -> list[str]:
+    """Track the stack's labels (``labels``: the frames as they are made; None reads them)."""
     from segtopo import track as TR
 
-    topo = kw.pop("_topology", {})
-    kw = {**kw, "background": topo.get("background", 0),
-          "min_contact": topo.get("min_contact", 1)}
+    kw = _track_options(kw)
     for old in folder.glob("mask*.tif"):  # masks of an earlier, different tracking
         old.unlink()
     if stack.lineage:  # a CTC input: its lineage is taken as it is, not re-tracked
@@ -315,7 +358,8 @@ def _run_track(stack: Stack, folder: Path, kw: dict) -> list[str]:
                           **{k: kw[k] for k in ("background", "min_contact", "persistence")
                              if k in kw})
     else:
-        TR.track_labels_to_dir(_labels_frames(folder), folder, n_frames=stack.n_frames,
+        frames = _labels_frames(folder) if labels is None else labels
+        TR.track_labels_to_dir(frames, folder, n_frames=stack.n_frames,
                                frame_interval=stack.frame_interval, figures=False,
                                pixel_size=stack.pixel_size, **kw)
     files = sorted(p.name for p in folder.glob("mask*.tif"))
@@ -325,6 +369,21 @@ def _run_track(stack: Stack, folder: Path, kw: dict) -> list[str]:
     if missing:
         raise RuntimeError(f"tracking wrote no {', '.join(missing)}")
     return files
+
+
+def _track_options(kw: dict) -> dict:
+    """The keyword arguments of tracking: its own, with the neighbour rule of topology."""
+    kw = dict(kw)
+    topo = kw.pop("_topology", {})
+    return {**kw, "background": topo.get("background", 0),
+            "min_contact": topo.get("min_contact", 1)}
+
+
+def _measure_options(stack: Stack, kw: dict) -> dict:
+    """What the first step of tracking (``measure_frame``) needs of tracking's options."""
+    kw = _track_options(kw)
+    return {"background": kw["background"], "min_contact": kw["min_contact"],
+            "pixel_size": stack.pixel_size, "drift": kw.get("drift", True)}
 
 
 def _json_clean(d: dict) -> dict:
@@ -521,6 +580,11 @@ _BESIDE = {"topology": ("track",)}
 """Frame-parallel runs: the cell tables (on the workers) are computed while this process
 tracks (both read only the labels); the stages that read the cell table wait for it."""
 
+_STREAMED = ("topology", "track")
+"""Frame-parallel runs: stages given the labels frame by frame as the segmentation makes
+them (each in a thread here; the cell tables' chunks go on to the workers), so that they
+run while the workers segment later frames."""
+
 
 def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
     """The order to run a stack's stages in (results do not depend on it).
@@ -532,6 +596,37 @@ def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
         return list(stages)
     late = [s for s in stages if "topology" in STAGES[s].needs and s != "track"]
     return [s for s in stages if s not in late] + late
+
+
+def _streamed(stack: Stack, stages: list[str], valid: Callable) -> list[str]:
+    """The stages to feed from the segmentation's labels stream (frame-parallel runs).
+
+    ``valid(stage)``: the stage's cache record, or None when it is to be computed.
+    """
+    if stages[0] != "segment" or valid("segment") is not None:
+        return []
+    return [s for s in _STREAMED if s in stages and not (s == "track" and stack.lineage)
+            and valid(s) is None]
+
+
+def _listen(stream, streamed: list[str], compute: Callable, background: dict,
+            threads: contextlib.ExitStack, *, measure: dict) -> None:
+    """Start the streamed stages on the labels stream (futures into ``background``).
+
+    When both run, tracking is given the frames the workers measured with the cell tables
+    (the first step of tracking, :func:`segtopo.track.tracker.measure_frame`), through a
+    second stream, instead of the label images.
+    """
+    from segtopo.pipeline import frames as F
+
+    if "topology" in streamed and "track" in streamed:
+        measured = threads.enter_context(F.Broadcast())
+        background["topology"] = stream.listen(
+            lambda labels: compute("topology", labels=labels, measured=(measured, measure)))
+        background["track"] = measured.listen(lambda frames: compute("track", labels=frames))
+        return
+    for s in streamed:
+        background[s] = stream.listen(lambda labels, s=s: compute(s, labels=labels))
 
 
 def _run_stack(job: dict, pool: tuple | None = None) -> dict:
@@ -547,6 +642,9 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
         (file -> SHA-256), ``stages`` (stage -> ``cached``, ``seconds``,
         ``computed_seconds``, ``key``), ``keys``, ``seconds``.
     """
+    from segtopo.pipeline import frames as F
+
+    F._one_opencv_thread()  # a stack on a dask worker (a batch of many stacks)
     t_start, cpu_start, wait_start = time.perf_counter(), time.process_time(), _cpu_wait()
     stack = Stack(**job["stack"])
     folder = Path(job["folder"])
@@ -561,48 +659,73 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
             if p:
                 hashes[aux] = _sha256_file(p)
                 out["inputs"][p] = hashes[aux]
-        keys: dict[str, str] = {}
         stages = job["stages"]
+        keys: dict[str, str] = {}
+        for stage in stages:  # planned order: a stage after the stages it reads
+            keys[stage] = _key(stage, job["params"].get(stage, {}), job["version"],
+                               [keys[u] for u in _upstream(stage, stages)],
+                               _stage_context(stage, stack, hashes))
         background: dict = {}  # stage -> future of a stage running beside the next ones
+        records: dict = {}  # a stage's cache record, checked once (its outputs are hashed)
 
-        def compute(stage, key, params):
+        def valid(name):
+            if name not in records:
+                records[name] = _valid_record(folder, name, keys[name])
+            return records[name]
+
+        streamed = _streamed(stack, stages, valid) if pool is not None else []
+
+        def compute(stage, key, params, **given):
             t0 = time.perf_counter()
             extra = {"pool": pool} if pool is not None and stage in _FRAME_PARALLEL else {}
-            outputs = _RUNNERS[stage](stack, folder, dict(params), **extra)
+            outputs = _RUNNERS[stage](stack, folder, dict(params), **extra, **given)
             dt = time.perf_counter() - t0
             _write_record(folder, stage, key, outputs, dt)
             out["stages"][stage] = {"cached": False, "seconds": round(dt, 4),
                                     "computed_seconds": round(dt, 4), "key": key}
 
+        def wait(name):
+            nonlocal stage
+            stage, waiting = name, stage  # an error there is that stage's
+            try:
+                background.pop(name).result()
+            except F.Abandoned:  # the labels were written again: read them from the file
+                compute(name, keys[name], job["params"].get(name, {}))
+            stage = waiting
+
         with contextlib.ExitStack() as threads:
+            stream = threads.enter_context(F.Broadcast()) if streamed else None
             for stage in _stage_order(stages, pool is not None):
                 params = job["params"].get(stage, {})
-                ups = _upstream(stage, stages)
-                key = _key(stage, params, job["version"], [keys[u] for u in ups],
-                           _stage_context(stage, stack, hashes))
-                for u in ups:  # a stage waits for the stages it reads that run beside it
+                key = keys[stage]
+                for u in _upstream(stage, stages):  # wait for the stages it reads
                     if u in background:
-                        stage, waiting = u, stage  # an error there is that stage's
-                        background.pop(u).result()
-                        stage = waiting
-                rec = _valid_record(folder, stage, key)
+                        wait(u)
+                if stage in streamed:  # running since the segmentation started
+                    continue
+                rec = valid(stage)
                 if rec is not None:
                     out["stages"][stage] = {"cached": True, "seconds": 0.0,
                                             "computed_seconds": rec.get("seconds"), "key": key}
-                else:
-                    _drop_record(folder, stage)
-                    if pool is not None and stage in _BESIDE and any(
-                            s in stages for s in _BESIDE[stage]):
-                        from concurrent.futures import ThreadPoolExecutor
+                    continue
+                _drop_record(folder, stage)
+                if stream is not None and stage == stages[0]:
+                    _listen(stream, streamed, lambda s, **given: compute(
+                        s, keys[s], job["params"].get(s, {}), **given), background, threads,
+                        measure=_measure_options(stack, job["params"].get("track", {})))
+                    for s in streamed:
+                        _drop_record(folder, s)
+                    compute(stage, key, params, stream=stream)
+                elif pool is not None and stage in _BESIDE and any(
+                        s in stages for s in _BESIDE[stage]):
+                    from concurrent.futures import ThreadPoolExecutor
 
-                        ex = threads.enter_context(ThreadPoolExecutor(1))
-                        background[stage] = ex.submit(compute, stage, key, params)
-                    else:
-                        compute(stage, key, params)
-                keys[stage] = key
-            for name, fut in background.items():
-                stage = name  # an error there is that stage's
-                fut.result()
+                    ex = threads.enter_context(ThreadPoolExecutor(1))
+                    background[stage] = ex.submit(compute, stage, key, params)
+                else:
+                    compute(stage, key, params)
+            for name in list(background):
+                wait(name)
         out["stages"] = {st: out["stages"][st] for st in stages}
         out["keys"] = keys
     except Exception as exc:  # one failing stack never stops the batch
