@@ -14,6 +14,7 @@ from segtopo._validate import InputError
 
 MIN_EDGE = 1
 _QUARTET_WINDOW = 4  # frames between the loss and the gain of one exchange, at most
+_PAIR_BLOCK = 4096  # neighbour pairs whose series are walked at once
 
 
 def _check_persistence(persistence) -> int:
@@ -131,15 +132,45 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     firsts[1:] = skey[1:] != skey[:-1]
     skey, scon = skey[firsts], scon[firsts]
 
-    # series: every ever-pair at every frame where both cells are present
-    ev = pd.DataFrame({"a": ever // top, "b": ever % top, "code": ever})
-    pr = pres.rename(columns={C.TRACK_ID: "a", "native": "na"})
-    s = ev.merge(pr, on="a")
-    s = s.merge(pres.rename(columns={C.TRACK_ID: "b", "native": "nb"}), on=["b", C.FRAME])
-    s = s.sort_values(["code", C.FRAME], kind="stable").reset_index(drop=True)
-    code = s["code"].to_numpy()
-    frame = s[C.FRAME].to_numpy()
-    native = (s["na"] & s["nb"]).to_numpy()
+    # the series of each pair is independent of the others': walked in blocks of pairs, so
+    # its temporaries stay bounded as the movie grows (in one go they were 17 x the pairs)
+    presence = _presence(pres, top)
+    blocks = [_pair_events(ever[b:b + _PAIR_BLOCK], presence, skey, scon, top, k, L)
+              for b in range(0, ever.size, _PAIR_BLOCK)]
+    blocks = [b for b in blocks if b is not None]
+    if not blocks:
+        return empty
+    out = pd.concat(blocks, ignore_index=True) if len(blocks) > 1 else blocks[0]
+    out = _date_exchanges(out, pf, lo * top + hi, top)
+    return out.sort_values([C.FRAME, "track_a", "track_b"], ignore_index=True)
+
+
+def _presence(pres: pd.DataFrame, top: int):
+    """Presence rows sorted by (track, frame), and their keys ``frame * top + track`` sorted."""
+    p = pres.sort_values([C.TRACK_ID, C.FRAME], kind="stable")
+    track, frame = p[C.TRACK_ID].to_numpy(), p[C.FRAME].to_numpy()
+    native = p["native"].to_numpy()
+    key = frame * top + track
+    order = np.argsort(key, kind="stable")
+    return track, frame, native, key[order], native[order]
+
+
+def _pair_events(ever, presence, skey, scon, top, k, L):
+    """The confirmed changes of the pairs ``ever`` (sorted codes ``a * top + b``), or None."""
+    p_track, p_frame, p_native, p_key, p_key_native = presence
+    # series: every pair at every frame where both cells are present, by (code, frame)
+    a, b = ever // top, ever % top
+    lo_a = np.searchsorted(p_track, a, "left")
+    n_a = np.searchsorted(p_track, a, "right") - lo_a  # the frames of a, in order
+    pair = np.repeat(np.arange(ever.size), n_a)
+    rows = np.arange(pair.size) - np.repeat(np.cumsum(n_a) - n_a, n_a) + lo_a[pair]
+    frame = p_frame[rows]
+    bkey = frame * top + b[pair]
+    pos = np.minimum(np.searchsorted(p_key, bkey), max(p_key.size - 1, 0))
+    both = p_key[pos] == bkey
+    code = ever[pair][both]
+    frame = frame[both]
+    native = p_native[rows][both] & p_key_native[pos][both]
     key = frame * (top * top) + code
     pos = np.minimum(np.searchsorted(skey, key), max(skey.size - 1, 0))
     contact = np.where(skey[pos] == key, scon[pos], 0)
@@ -177,13 +208,12 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         & (frame[d] == frame[np.maximum(d - 1, 0)] + 1) & ~first_of_pair[d]
     evt = change & ok
     if not evt.any():
-        return empty
+        return None
     out = pd.DataFrame({C.FRAME: frame[d[evt]].astype(np.int64),
                         "track_a": (c_code[evt] // top).astype(np.int64),
                         "track_b": (c_code[evt] % top).astype(np.int64),
                         "kind": np.where(c_state[evt] > 0, "gained", "lost").astype(object)})
-    out = _date_exchanges(out, pf, lo * top + hi, top)
-    return out.sort_values([C.FRAME, "track_a", "track_b"], ignore_index=True)
+    return out
 
 
 def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top) -> pd.DataFrame:
@@ -199,27 +229,32 @@ def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top) -> pd.Data
     loss = events[events["kind"] == "lost"].reset_index()
     if gain.empty or loss.empty:
         return events
-    # every loss with every gain of the same or one of the next _QUARTET_WINDOW frames
-    cand = pd.concat([gain.merge(loss.assign(**{C.FRAME: loss[C.FRAME] + dt}), on=C.FRAME,
-                                 suffixes=("_g", "_l")).assign(dt=dt)
-                      for dt in range(_QUARTET_WINDOW + 1)], ignore_index=True)
-    if cand.empty:
-        return events
-    cand[C.FRAME + "_g"] = cand[C.FRAME]
-    cand[C.FRAME + "_l"] = cand[C.FRAME] - cand["dt"]
-    a, b = cand["track_a_l"].to_numpy(), cand["track_b_l"].to_numpy()
-    c, d = cand["track_a_g"].to_numpy(), cand["track_b_g"].to_numpy()
-    fg = cand[C.FRAME + "_g"].to_numpy()
-    disjoint = (a != c) & (a != d) & (b != c) & (b != d)
     known = np.unique(pair_frame * (top * top) + pair_code)
 
-    def touch(x, y):
+    def touch(fg, x, y):
         key = fg * (top * top) + np.minimum(x, y) * top + np.maximum(x, y)
         pos = np.minimum(np.searchsorted(known, key), known.size - 1)
         return known[pos] == key
 
-    quartet = disjoint & touch(a, c) & touch(a, d) & touch(b, c) & touch(b, d)
-    cand = cand[quartet]
+    # every loss with every gain of the same or one of the next _QUARTET_WINDOW frames, kept
+    # only when the four cells form a quartet (filtered per offset: the pairs of one offset
+    # are every gain times every loss of a frame)
+    parts = []
+    for dt in range(_QUARTET_WINDOW + 1):
+        cand = gain.merge(loss.assign(**{C.FRAME: loss[C.FRAME] + dt}), on=C.FRAME,
+                          suffixes=("_g", "_l"))
+        a, b = cand["track_a_l"].to_numpy(), cand["track_b_l"].to_numpy()
+        c, d = cand["track_a_g"].to_numpy(), cand["track_b_g"].to_numpy()
+        fg = cand[C.FRAME].to_numpy()
+        quartet = ((a != c) & (a != d) & (b != c) & (b != d) & touch(fg, a, c)
+                   & touch(fg, a, d) & touch(fg, b, c) & touch(fg, b, d))
+        cand = cand[quartet].assign(dt=dt)
+        cand[C.FRAME + "_g"] = cand[C.FRAME]
+        cand[C.FRAME + "_l"] = cand[C.FRAME] - dt
+        parts.append(cand)
+    cand = pd.concat(parts, ignore_index=True)
+    if cand.empty:
+        return events
     # one loss per gain and one gain per loss, the closest in time first
     cand = cand.sort_values(["dt", "index_g", "index_l"], kind="stable")
     cand = cand.drop_duplicates("index_g").drop_duplicates("index_l")
