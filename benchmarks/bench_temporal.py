@@ -18,8 +18,6 @@ import time
 import tracemalloc
 from pathlib import Path
 
-import numpy as np
-
 from segtopo.segment import segment_stack
 
 DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "embryo_epidermis"

@@ -19,7 +19,8 @@ from its rendered noisy membrane images segmented by ``segtopo.segment.segment_s
 ground truth itself is scored too (reference: must give 1.0). Division F1 allows one frame of
 tolerance (CTC ``BC(1)``). Every division call is scored, and the confirmed ones alone (the
 lineage of ``res_track.txt``; the synthetic cells do not round up, so divisions are
-confirmed by persistence: ``track(..., division_evidence="persistence")``). Writes ``benchmarks/results/track_accuracy.csv``.
+confirmed by persistence: ``track(..., division_evidence="persistence")``). Writes
+``benchmarks/results/track_accuracy.csv``.
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ from segtopo._atomic import write_csv
 from segtopo.segment import segment_stack
 from segtopo.track import track
 from segtopo.track.folders import confirmed_lineage
-
 
 ROUNDING = (1.4, 2.0, 3.0)
 FLICKER = {"junction_gain": (0.4, 1.0), "junction_fade": 0.06}

@@ -176,9 +176,7 @@ def classify(frame) -> KindGuess:
 
 
 def _first_frame(source, axes):
-    from segtopo import io
-
-    from segtopo import ngff
+    from segtopo import io, ngff
 
     path = Path(source)
     if ngff.is_zarr(path):  # an OME-Zarr store: its first frame, read lazily

@@ -37,7 +37,8 @@ margin-top:1.6em} h3{margin-bottom:.3em}
 table{border-collapse:collapse;margin:.5em 0;font-size:.9em}
 .tw{max-width:100%;overflow-x:auto} .note{font-size:.9em;color:#444;max-width:60em}
 figure{margin:0} figcaption{font-size:.85em;color:#555;max-width:640px}
-td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right} th{background:#f2f2f2;white-space:nowrap}
+td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}
+th{background:#f2f2f2;white-space:nowrap}
 td.l,th.l{text-align:left} .fail{color:#b00020;font-weight:600} .ok{color:#1b7e1b}
 .figs{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
 .figs img{max-width:100%;height:auto;border:1px solid #ddd} .muted{color:#777;font-size:.9em}
@@ -236,7 +237,10 @@ def _fit_line(fit: dict) -> str:
 def _lambda_line(test: dict) -> str:
     verdict = "consistent" if test.get("consistent") else "NOT consistent"
     model = test.get("model")
-    model = f" (sigma-weighted {model})" if model == "proliferation" else (f" ({model})" if model else "")
+    if model == "proliferation":
+        model = f" (sigma-weighted {model})"
+    else:
+        model = f" ({model})" if model else ""
     return (f"lambda from the CEDH{model} {_fmt(test.get('lambda_cedh'))} +- "
             f"{_fmt(test.get('lambda_cedh_se'))} vs from divisions "
             f"{_fmt(test.get('lambda_divisions'))} +- {_fmt(test.get('lambda_divisions_se'))}: "

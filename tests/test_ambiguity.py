@@ -79,7 +79,8 @@ def test_flags_catch_every_wrong_class_and_spare_clean_geometry(seed):
     assert wrong.sum() >= 5 and flagged[wrong].all()
     assert far.sum() >= 50 and flagged[far].sum() <= 1
     # the other resolution fixes more than a third of the wrong ones
-    assert (c.n_neighbors_alt.to_numpy()[wrong] == truth.n_neighbors.to_numpy()[wrong]).mean() > 1 / 3
+    alt, true_n = c.n_neighbors_alt.to_numpy()[wrong], truth.n_neighbors.to_numpy()[wrong]
+    assert (alt == true_n).mean() > 1 / 3
 
 
 def test_flags_do_not_depend_on_label_values_or_rotation():

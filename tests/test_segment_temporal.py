@@ -242,7 +242,7 @@ def _grid_with_a_missing_wall(shift=(0, 0)):
 
 
 def test_a_correction_of_one_frame_is_carried_to_the_next_frames():
-    frames, gaps = zip(*[_grid_with_a_missing_wall((2 * t, 3 * t)) for t in range(3)])
+    frames, gaps = zip(*[_grid_with_a_missing_wall((2 * t, 3 * t)) for t in range(3)], strict=True)
     corr = np.zeros((3, 150, 180), np.uint8)
     corr[0][gaps[0]] = 1  # paint the missing membrane in frame 0 only
     carried = list(segment_stack(np.stack(frames), cell_diameter=30, correction=corr))

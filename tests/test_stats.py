@@ -166,7 +166,8 @@ def test_sigma_fit_refuses_too_few_divisions_and_says_why():
                           "divisions": [0, 0, 1, 0, 0]})
     fit = stats.fit_sigma(sigma)
     assert fit["success"] is False and np.isnan(fit["lambda"]) and np.isnan(fit["lambda_se"])
-    assert "too few divisions" in fit["message"] and "1 division in 1 polygon class" in fit["message"]
+    assert "too few divisions" in fit["message"]
+    assert "1 division in 1 polygon class" in fit["message"]
     assert fit["n_divisions"] == 1 and fit["classes_with_divisions"] == 1
     # enough divisions but in two classes only
     two = sigma.assign(divisions=[0, 0, 12, 8, 0])

@@ -1,11 +1,10 @@
 """Division evidence: enlarged mothers, daughters that merge back, confidence, confirmed."""
 
-import numpy as np
 import pandas as pd
 import pytest
 
-from segtopo.track.evidence import division_evidence
 from segtopo._validate import InputError
+from segtopo.track.evidence import division_evidence
 
 
 def _movie(mother_area, *, merge_back=False, n_frames=5, split=2):

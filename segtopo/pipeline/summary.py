@@ -171,7 +171,7 @@ def _run_models(outdir: Path, plan: Plan) -> list[str]:
 
 
 def _lambda_test(summary: Path, obs, classes, spec: dict, fit) -> None:
-    """lambda from the CEDH vs from divisions, always with sigma-weighted proliferation.
+    """Lambda from the CEDH vs from divisions, always with sigma-weighted proliferation.
 
     The CEDH fit is the scene's ``proliferation`` fit when it lists that model, else one
     made here with the scene's parameters for it (whatever other models the scene lists:

@@ -16,7 +16,8 @@ mended where the two frames around it agree against it:
   the previous frame and in one cell of the next frame are merged. A division never looks
   like that: its daughters stay apart in the next frame.
 
-Imports: ``segtopo.segment.watershed`` and ``.mitosis`` (what a rounded cell is); never ``pipeline``, ``cli`` or ``report``.
+Imports: ``segtopo.segment.watershed`` and ``.mitosis`` (what a rounded cell is); never
+``pipeline``, ``cli`` or ``report``.
 """
 
 from __future__ import annotations
@@ -72,8 +73,10 @@ class _Overlap:
         return {k: np.sort(np.asarray(v, np.int64)) for k, v in out.items()}
 
     def home(self) -> np.ndarray:
-        """Per cell of ``lab`` (index = label): the cell of ``other`` holding >= ``_HELD`` of
-        it, 0 when none does."""
+        """Per cell of ``lab`` (index = label): the cell of ``other`` holding >= ``_HELD`` of it.
+
+        0 when none does.
+        """
         c, o, n = self.c, self.o, self.n
         h = np.zeros(self.area_c.size, np.int64)
         keep = n >= _HELD * self.area_c[c]  # at most one cell of other holds more than half
@@ -82,11 +85,13 @@ class _Overlap:
 
 
 def _mend(lab: np.ndarray, before: np.ndarray, after: np.ndarray, ridge):
-    """``lab`` mended by the frames around it: one-frame membranes dropped, faded junctions
-    split again. ``before`` / ``after``: the labels of the previous / next frame moved onto
+    """``lab`` mended by the frames around it: one-frame membranes dropped, faded ones split.
+
+    ``before`` / ``after``: the labels of the previous / next frame moved onto
     ``lab``; ``ridge`` the ``(ridge map, core radius, lines)`` of ``lab``'s segmentation.
     Returns the labels (``lab`` itself when nothing changed), the numbers of merges and of
-    splits."""
+    splits.
+    """
     ob, oa = _Overlap(lab, before), _Overlap(lab, after)
     lab, merged = _merge_flashes(lab, ob, oa)
     if merged:

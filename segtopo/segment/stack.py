@@ -247,8 +247,9 @@ def temporal_pass(segmented: Iterable[tuple], *, temporal: bool = True) -> Itera
     -----
     The temporal layer carries a state from frame to frame (the previous labels, the cells
     seen growing, the cells in mitosis) that reaches back over the whole movie, so it runs
-    once, in order; it yields a frame once the next one has come (one frame of delay). It is cheap: the costly pairwise part, the drift between raw frames, is
-    measured by :func:`segment_frames` (on the workers).
+    once, in order; it yields a frame once the next one has come (one frame of delay). It is
+    cheap: the costly pairwise part, the drift between raw frames, is measured by
+    :func:`segment_frames` (on the workers).
     """
     if not temporal:
         for lab, *_ in segmented:

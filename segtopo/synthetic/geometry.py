@@ -113,9 +113,9 @@ def _geometry(points: np.ndarray, box) -> _Geometry:
 
 
 def _assemble(points, mirrored, rp, va, vb) -> _Geometry:
-    """The geometry of the cells of ``points`` from their ridges (seed pairs ``rp``, ends
-    ``va``, ``vb``; indices >= len(points) are mirror images).
+    """The geometry of the cells of ``points`` from their ridges.
 
+    Seed pairs ``rp``, ends ``va``, ``vb``; indices >= len(points) are mirror images.
     Areas and centroids are sums over the triangles (seed, ridge). Without ``mirrored``
     (a Voronoi diagram: every seed inside its cell) the triangles count unsigned; with it
     (the mirrored seeds of a power diagram, where a seed may lie outside its cell) each

@@ -1,4 +1,4 @@
-"""Evidence for divisions: is a split seen by the tracker a mitosis or segmentation flicker?
+"""Evidence for divisions: whether a split the tracker saw is a mitosis or a flicker.
 
 Imports: the ground floor (``segtopo._columns``, ``segtopo._validate``); never
 ``pipeline``, ``cli`` or ``report``.

@@ -21,8 +21,8 @@ from segtopo._drift import _compact_labels, _global_shift, _overlaps, _phase_map
 from segtopo._validate import InputError, check_labels, check_positive
 from segtopo.topology import cell_table, neighbor_pairs
 from segtopo.track.divisions import _find_divisions
-from segtopo.track.evidence import _check as _check_evidence
 from segtopo.track.evidence import EVIDENCE_COLUMNS, division_evidence
+from segtopo.track.evidence import _check as _check_evidence
 from segtopo.track.linking import (
     _as_frames,
     _assign,
@@ -420,8 +420,10 @@ class _Tracker:
         self.shift_prev = shift
 
     def result(self, evidence: dict | None = None) -> TrackingResult:
-        """The tables of every frame, the T1 transitions found from their pairs, and the
-        evidence for each division (``evidence``: options of ``division_evidence``)."""
+        """The tables of every frame, the T1 transitions and the evidence for each division.
+
+        ``evidence``: options of ``division_evidence``.
+        """
         tracks = pd.concat(self.rows_cells, ignore_index=True)
         tracks = tracks[[*TRACK_COLUMNS] + [c for c in tracks.columns if c not in TRACK_COLUMNS]]
         divisions = pd.DataFrame(self.rows_div, columns=[
