@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage as ndi
 
-from segtopo.segment.mitosis import _MITOTIC_AREA, _ROUND, _circularity
+from segtopo.segment.mitosis import _MITOTIC_AREA, _ROUND, _circularity, _pad_box
 from segtopo.segment.watershed import _add_lines, _cores
 
 _HELD = 0.6  # a cell of a frame around lies in a cell of this frame for >= this share
@@ -142,14 +142,13 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     # frames around part it because it divides, or because it grew out of two pieces
     cand = np.array(sorted(set(next_held) | set(prev_held)), np.int64)
     if cand.size:
-        area = np.bincount(lab.ravel(), minlength=int(lab.max()) + 1)
+        area = ob.area_c
         big = cand[area[cand] >= _MITOTIC_AREA * np.median(area[1:][area[1:] > 0])]
         if big.size:
             rounded = set(big[_circularity(lab, big) >= _ROUND].tolist())
             cand = np.array([c for c in cand.tolist() if c not in rounded], np.int64)
     for c in cand.tolist():
-        sl = tuple(slice(max(0, s.start - 1), min(n, s.stop + 1))
-                   for s, n in zip(boxes[c - 1], lab.shape, strict=True))
+        sl = _pad_box(boxes[c - 1], 1, lab.shape)
         cm = lab[sl] == c
         if c in prev_held:
             held, source = prev_held[c], before[sl]
@@ -157,12 +156,10 @@ def _split_faded(lab, before, after, ob, oa, ridge):
             held, source = next_held[c], after[sl]
             part_of = np.where(cm & np.isin(source, held), source, 0)
             cut = np.zeros(cm.shape, bool)  # the next frame's boundary inside the cell
-            for a_, b_ in ((part_of[:, 1:], part_of[:, :-1]), (part_of[1:, :], part_of[:-1, :])):
-                d = (a_ != b_) & (a_ > 0) & (b_ > 0)
-                if a_.shape[1] != part_of.shape[1]:
-                    cut[:, 1:] |= d
-                else:
-                    cut[1:, :] |= d
+            cut[:, 1:] |= ((part_of[:, 1:] != part_of[:, :-1]) & (part_of[:, 1:] > 0)
+                           & (part_of[:, :-1] > 0))
+            cut[1:, :] |= ((part_of[1:, :] != part_of[:-1, :]) & (part_of[1:, :] > 0)
+                           & (part_of[:-1, :] > 0))
             if not cut.any() or not np.isfinite(membrane) or membrane <= inside:
                 continue
             seen = ndi.maximum_filter(g[sl], size=3)[cut].mean()
