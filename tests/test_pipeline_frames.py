@@ -205,3 +205,25 @@ def test_a_failing_stage_fed_by_the_stream_fails_with_its_own_name(movie, tmp_pa
     res = pipeline.run_batch(movie, tmp_path / "out", workers=2, report=False)
     err = next(iter(res.manifest["stacks"].values()))["error"]
     assert err == "track: RuntimeError: tracking broke"
+
+
+def test_figures_drawn_on_the_workers_are_the_serial_bytes(movie, serial, tmp_path, pool):
+    # the overlay and the animation's pictures (in one part per worker) drawn on the
+    # workers, the GIF and PNG written here: the bytes of the serial figures
+    import shutil
+
+    from segtopo.pipeline.runners import _run_figures
+
+    out = tmp_path / "out"
+    shutil.copytree(movie.parent, tmp_path / "in")
+    scene = tmp_path / "in" / "scene.toml"
+    scene.write_text(scene.read_text().replace('skip = ["figures"]', ""))
+    assert main(["run", str(scene), "-o", str(out), "--workers", "1", "--quiet"]) == 0
+    folder = next(out.rglob("timelapse.gif")).parent
+    expected = {n: (folder / n).read_bytes() for n in ("overlay.png", "timelapse.gif")}
+    stack = pipeline.plan_batch(scene).stacks[0]
+    for n in expected:
+        (folder / n).unlink()
+    for p in ((pool.submit, 4), (pool.submit, 6), None):  # 2 and 3 parts of the pictures
+        assert _run_figures(stack, folder, {}, pool=p) == ["overlay.png", "timelapse.gif"]
+        assert {n: (folder / n).read_bytes() for n in expected} == expected

@@ -72,9 +72,14 @@ def _run(args: argparse.Namespace) -> int:
 
     src = args.source
     workers = pipeline.available_workers() if args.workers is None else args.workers
-    if args.scheduler is None and not args.dry_run and workers > 1:
-        pipeline.start_workers()  # the workers' imports run while the scene is read
     is_scene = src.lower().endswith(".toml")
+    if args.scheduler is None and not args.dry_run and workers > 1:
+        # the workers' imports run while the scene is read; one movie (a file or a store,
+        # not a scene or a folder of stacks) runs frame-parallel: its workers import less
+        import os
+
+        one = not is_scene and (os.path.isfile(src) or src.rstrip("/").endswith(".zarr"))
+        pipeline.start_workers(frames=one)
     direct = {"--kind": args.kind != "auto", "--axes": args.axes is not None,
               "--pixel-size": args.pixel_size is not None,
               "--frame-interval": args.frame_interval is not None,

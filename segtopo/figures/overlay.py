@@ -28,6 +28,7 @@ from segtopo import _columns as C
 from segtopo.figures._colors import BORDER_COLOR, OTHER_COLOR, POLYGON_COLORS, class_lut
 
 __all__ = ["overlay_rgb", "overlay_image", "save_overlay", "save_timelapse_animation",
+           "timelapse_frames", "timelapse_pictures", "save_gif",
            "scale_bar_length"]
 
 _OUTLINE_RGB = np.array([25, 25, 25], np.float32)
@@ -333,17 +334,42 @@ def save_timelapse_animation(path, frames, cells: pd.DataFrame, *, tracks=None,
     -------
     Path
     """
-    from segtopo._atomic import atomic_path
+    shown = timelapse_frames(n_frames, max_frames)
+    pics = timelapse_pictures(
+        ((t, image, labels) for t, (image, labels) in enumerate(frames) if t in shown), cells,
+        tracks=tracks, divisions=divisions, t1=t1, pixel_size=pixel_size,
+        frame_interval=frame_interval, n_frames=n_frames, name=name, width=width,
+        show_image=show_image)
+    return save_gif(path, pics, ms_per_frame=ms_per_frame, divisions=divisions, t1=t1)
 
-    shown = np.unique(np.linspace(0, max(n_frames - 1, 0), min(n_frames, max_frames)).round()
-                      .astype(int)).tolist()
+
+def timelapse_frames(n_frames: int, max_frames: int = 40) -> list[int]:
+    """The frames an animation of ``n_frames`` frames draws: at most ``max_frames``, evenly spaced.
+
+    Examples
+    --------
+    >>> timelapse_frames(5, 3)
+    [0, 2, 4]
+    """
+    return np.unique(np.linspace(0, max(n_frames - 1, 0), min(n_frames, max_frames)).round()
+                     .astype(int)).tolist()
+
+
+def timelapse_pictures(frames, cells: pd.DataFrame, *, tracks=None, divisions=None, t1=None,
+                       pixel_size=None, frame_interval=None, n_frames: int, name: str = "",
+                       width: int = 640, show_image: bool = False, since: int = -1) -> list:
+    """The pictures of :func:`save_timelapse_animation` (palette images), frame by frame.
+
+    ``frames``: (frame index, image or None, labels) of the frames to draw, in time order;
+    ``since``: the frame drawn before the first of them (-1: none), whose events are not
+    marked again. So the pictures of an animation can be drawn in parts (on several
+    workers) and saved together with :func:`save_gif`, the same bytes.
+    """
     by_frame = dict(tuple(cells.groupby(C.FRAME)))
-    pics, prev = [], -1
+    pics, prev = [], since
     n_div = len(divisions) if divisions is not None else 0
     n_t1 = len(t1) if t1 is not None else 0
-    for t, (image, labels) in enumerate(frames):
-        if t not in shown:
-            continue
+    for t, image, labels in frames:
         marks = _frame_marks(t, tracks, divisions, t1, prev) if tracks is not None else None
         when = f", {t * frame_interval / 60:g} min" if frame_interval else ""
         if marks is None:
@@ -360,8 +386,17 @@ def save_timelapse_animation(path, frames, cells: pd.DataFrame, *, tracks=None,
                             zoom=_zoom_at_most(labels.shape, width))
         pics.append(pic.quantize(colors=255, method=2, dither=0))
         prev = t
+    return pics
+
+
+def save_gif(path, pics: list, *, ms_per_frame: int = 700, divisions=None, t1=None) -> Path:
+    """Write the pictures of :func:`timelapse_pictures` as an animated GIF (atomically)."""
+    from segtopo._atomic import atomic_path
+
     if not pics:
         raise ValueError("no frame to draw")
+    n_div = len(divisions) if divisions is not None else 0
+    n_t1 = len(t1) if t1 is not None else 0
     with atomic_path(path) as tmp:
         pics[0].save(tmp, format="GIF", save_all=True, append_images=pics[1:],
                      duration=ms_per_frame, loop=0, optimize=False,

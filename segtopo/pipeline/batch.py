@@ -150,28 +150,41 @@ def _remove_partial_files(outdir: Path) -> int:
 
 
 _PRELOAD = ("segtopo.pipeline", "segtopo.io", "segtopo.segment", "segtopo.topology",
-            "segtopo.stats", "segtopo.track", "segtopo.lineage", "segtopo.figures.images",
-            "segtopo.figures.tracking", "matplotlib.backends.backend_agg")
-"""Modules the fork server imports once (missing ones are skipped)."""
+            "segtopo.stats", "segtopo.track", "segtopo.lineage", "segtopo.figures.overlay")
+"""Modules the fork server imports once (missing ones are skipped): what a worker running
+every stage of a stack needs (its figures are drawn with Pillow: no matplotlib)."""
+
+_FRAME_PRELOAD = ("segtopo.pipeline.frames", "segtopo.pipeline.runners", "segtopo.segment",
+                  "segtopo.topology", "segtopo.track.tracker", "segtopo.figures.overlay")
+"""What the workers of a frame-parallel run need (segmentation windows, cell tables,
+tracking's first step, figure frames): 1.4 s of CPU to import against 2-2.5 s for
+:data:`_PRELOAD` (3 s with matplotlib, which the workers never use), so the fork server is
+ready before the main process has planned the run."""
 
 
-def _worker_context():
+def _worker_context(frames: bool = False):
+    """The fork-server context of the workers (``frames``: a frame-parallel run's preload).
+
+    The preload counts only when the fork server starts: the first call of a process
+    decides (:func:`start_workers`).
+    """
     import multiprocessing
 
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(list(_PRELOAD))
+    ctx.set_forkserver_preload(list(_FRAME_PRELOAD if frames else _PRELOAD))
     return ctx
 
 
-def start_workers() -> None:
+def start_workers(frames: bool = False) -> None:
     """Start the fork server of the local worker processes now, in the background.
 
     Optional: :func:`run_batch` starts it when needed. Calling this first lets it import the
-    stage modules while this process reads the scene and plans the batch.
+    stage modules while this process reads the scene and plans the batch; ``frames``: for a
+    run of one stack, frame-parallel (its workers import less).
     """
     from multiprocessing import forkserver
 
-    _worker_context()
+    _worker_context(frames)
     with _main_module_hidden():
         forkserver.ensure_running()
 
@@ -238,9 +251,10 @@ def _execute(jobs: list[dict], *, workers: int, scheduler: str | None,
     # process whose native thread pools (OpenCV's) have run can deadlock, and this process
     # cannot tell whether they have. The server imports the stage modules once (before any
     # thread pool exists), so workers start with them loaded instead of each importing them.
-    ctx = _worker_context()
+    parallel_frames = frame_parallel(len(jobs), workers, scheduler)
+    ctx = _worker_context(parallel_frames)
     lock = os.fspath(Path(jobs[0]["outdir"]) / _WORKERS_LOCK)
-    if frame_parallel(len(jobs), workers, scheduler):
+    if parallel_frames:
         # fewer stacks than workers (one long movie): each stack in turn, its frames
         # spread over the workers, the sequential parts here (segtopo.pipeline.frames)
         with _main_module_hidden(), ProcessPoolExecutor(

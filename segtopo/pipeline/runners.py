@@ -134,22 +134,26 @@ def _labels_path(folder: Path) -> Path:
         else folder / _LABEL_FILES["tiff"]
 
 
-def _label_pages(path, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
-    """Label frames ``start`` .. ``stop - 1`` of a labels output, one at a time (int32)."""
+def _label_pages(path, start: int = 0, stop: int | None = None, *,
+                 at: Iterable[int] | None = None) -> Iterator[np.ndarray]:
+    """Label frames of a labels output, one at a time (int32).
+
+    Frames ``start`` .. ``stop - 1``, or the frames ``at`` (in that order).
+    """
     path = Path(path)
     if path.name.endswith(".zarr"):
         import zarr
 
         arr = zarr.open_group(str(path), mode="r")["0"]
         stop = arr.shape[0] if stop is None else min(stop, arr.shape[0])
-        for k in range(start, stop):
+        for k in range(start, stop) if at is None else at:
             yield np.asarray(arr[k]).astype(np.int32, copy=False)
         return
     import tifffile
 
     with tifffile.TiffFile(path) as tif:
         stop = len(tif.pages) if stop is None else min(stop, len(tif.pages))
-        for k in range(start, stop):
+        for k in range(start, stop) if at is None else at:
             yield tif.pages[k].asarray().astype(np.int32, copy=False)
 
 
@@ -434,33 +438,74 @@ def _for_plot(cedh: pd.DataFrame) -> pd.DataFrame:
                           C.CI_HIGH: np.fmax(cedh[C.CI_HIGH], f)})
 
 
-def _run_figures(stack: Stack, folder: Path, kw: dict) -> list[str]:
+def _run_figures(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
     """The pixel figures of a stack (overlay, time-lapse animation), drawn with Pillow.
 
     Its charts (cedh.png, sigma.png, a_n.png) are drawn by the batch's figure stage in the
     main process (:func:`segtopo.pipeline.summary.stack_charts`), so that matplotlib is
-    imported once per run rather than once per worker.
+    imported once per run rather than once per worker. With ``pool`` (a frame-parallel
+    run), the overlay and the animation's pictures, in one part per worker, are drawn on
+    the workers (:func:`figure_part`) and written here: the same bytes.
     """
     from segtopo.figures import overlay as FO
+    from segtopo.pipeline import frames as F
 
     frame = int(kw.get("frame", 0))
     frame = min(max(frame, 0), stack.n_frames - 1)
-    labels = _read_frame(folder, frame)
-    cells = _read_cells(folder)
-    cells_f = cells[cells[C.FRAME] == frame]
-    out = []
-    FO.save_overlay(folder / "overlay.png", _first_raw_frame(stack, frame), labels, cells_f,
-                    title=f"{stack.name}, frame {frame}", pixel_size=stack.pixel_size)
-    out.append("overlay.png")
-    if stack.n_frames >= 2 and (folder / "tracks.csv").is_file():
-        frames = ((None, lab) for lab in _labels_frames(folder))  # flat colours: no raw read
-        FO.save_timelapse_animation(
-            folder / "timelapse.gif", frames, cells, tracks=pd.read_csv(folder / "tracks.csv"),
-            divisions=pd.read_csv(folder / "divisions.csv"), t1=pd.read_csv(folder / "t1.csv"),
-            pixel_size=stack.pixel_size, frame_interval=stack.frame_interval,
-            n_frames=stack.n_frames, name=stack.name)
-        out.append("timelapse.gif")
-    return out
+    parts = [{"part": "overlay", "frame": frame}]
+    animate = stack.n_frames >= 2 and (folder / "tracks.csv").is_file()
+    if animate:
+        shown = FO.timelapse_frames(stack.n_frames)
+        n = 1 if pool is None else max(1, pool[1] // F.IN_FLIGHT)  # the number of workers
+        for chunk in np.array_split(np.arange(len(shown)), min(n, len(shown))):
+            parts.append({"part": "pictures", "frames": [shown[i] for i in chunk],
+                          "since": shown[chunk[0] - 1] if chunk[0] > 0 else -1})
+    tasks = [{**part, "stack": stack, "folder": os.fspath(folder)} for part in parts]
+    submit = None if pool is None else pool[0]
+    if submit is None:  # every part here: the cell table read once
+        cells = _read_cells(folder)
+        tasks = [{**task, "cells": cells} for task in tasks]
+    drawn = list(F.ordered(submit, figure_part, tasks, in_flight=len(tasks)))
+    with atomic_path(folder / "overlay.png") as tmp:
+        Path(tmp).write_bytes(drawn[0])
+    if not animate:
+        return ["overlay.png"]
+    FO.save_gif(folder / "timelapse.gif", [pic for pics in drawn[1:] for pic in pics],
+                divisions=pd.read_csv(folder / "divisions.csv"),
+                t1=pd.read_csv(folder / "t1.csv"))
+    return ["overlay.png", "timelapse.gif"]
+
+
+def figure_part(task: dict):
+    """A part of a stack's figures, drawn from its outputs in ``folder``; may run on a worker.
+
+    ``part``: "overlay" (the PNG bytes of the overlay of ``frame``) or "pictures" (the
+    animation's pictures of ``frames``, :func:`segtopo.figures.overlay.timelapse_pictures`,
+    ``since`` the frame drawn before them).
+    """
+    import io as _io
+
+    from segtopo.figures import overlay as FO
+    from segtopo.pipeline import frames as F
+
+    F._one_opencv_thread()
+    stack, folder = task["stack"], Path(task["folder"])
+    cells = task["cells"] if "cells" in task else _read_cells(folder)
+    if task["part"] == "overlay":
+        frame = task["frame"]
+        pic = FO.overlay_image(_first_raw_frame(stack, frame), _read_frame(folder, frame),
+                               cells[cells[C.FRAME] == frame],
+                               title=f"{stack.name}, frame {frame}", pixel_size=stack.pixel_size)
+        buf = _io.BytesIO()
+        pic.save(buf, format="PNG", compress_level=2)  # as figures.overlay.save_overlay
+        return buf.getvalue()
+    frames = zip(task["frames"], itertools.repeat(None),
+                 _label_pages(_labels_path(folder), at=task["frames"]))
+    return FO.timelapse_pictures(  # flat colours: no raw read
+        frames, cells, tracks=pd.read_csv(folder / "tracks.csv"),
+        divisions=pd.read_csv(folder / "divisions.csv"), t1=pd.read_csv(folder / "t1.csv"),
+        pixel_size=stack.pixel_size, frame_interval=stack.frame_interval,
+        n_frames=stack.n_frames, name=stack.name, since=task["since"])
 
 
 _RUNNERS: dict[str, Callable] = {
@@ -573,7 +618,7 @@ def _cpu_wait() -> float:
         return 0.0
 
 
-_FRAME_PARALLEL = ("segment", "topology")
+_FRAME_PARALLEL = ("segment", "topology", "figures")
 """Stages whose frames are spread over the workers when a stack runs frame-parallel."""
 
 _BESIDE = {"topology": ("track",)}

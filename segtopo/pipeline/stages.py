@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.util
 import inspect
 import json
 import types
@@ -115,11 +116,10 @@ def stage_available(name: str) -> str | None:
         raise
     if not hasattr(module, info.function):
         return f"{info.module}.{info.function} is not part of this segtopo yet"
-    if name == "figures":
-        try:
-            importlib.import_module("segtopo.figures.images")
-        except ModuleNotFoundError:
-            return "segtopo.figures.images is not part of this segtopo yet"
+    if name == "figures":  # the per-stack figures are drawn with Pillow (figures.overlay,
+        # figures.raster): matplotlib, 0.4 s to import, is not needed to run them
+        if importlib.util.find_spec("segtopo.figures.overlay") is None:
+            return "segtopo.figures.overlay is not part of this segtopo yet"
     return None
 
 
