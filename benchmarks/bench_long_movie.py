@@ -65,22 +65,39 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 _RUNNER = r"""
 import json, sys, time
-from segtopo import pipeline
+t_start = time.perf_counter()
 movie, out, mode = sys.argv[1:4]
-def run(**kw):
-    t0 = time.perf_counter()
-    res = pipeline.run_batch(pipeline.implicit_scene(movie, frame_interval=300.0), out,
-                             progress=False, report=False, **kw)
-    assert res.exit_code == 0, res.manifest
-    return time.perf_counter() - t0
+from segtopo.pipeline import batch
+phases = {}
+_execute = batch._execute
+def timed(*a, **k):  # the main process's CPU before, during and after the stacks' work
+    phases["before"] = time.process_time()
+    try:
+        return _execute(*a, **k)
+    finally:
+        phases["during"] = time.process_time() - phases["before"]
+batch._execute = timed
+from segtopo.cli import main
+argv = ["run", movie, "-o", out, "--frame-interval", "300", "--quiet"]
+cluster_s = cluster_cpu = 0.0
 if mode == "dask":
     from distributed import LocalCluster
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=":0") as cluster:
-        seconds = run(scheduler=cluster.scheduler_address)
+    t0, c0 = time.perf_counter(), time.process_time()
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           dashboard_address=":0")
+    cluster_s, cluster_cpu = time.perf_counter() - t0, time.process_time() - c0
+    code = main(argv + ["--scheduler", cluster.scheduler_address])
+    command, end = time.perf_counter() - t_start - cluster_s, time.process_time()
+    cluster.close()
 else:
-    seconds = run(workers=int(mode))
-print(json.dumps({"seconds": seconds}))
+    code = main(argv + ["--workers", mode])
+    command, end = time.perf_counter() - t_start, time.process_time()
+assert code == 0, code
+seconds = json.loads(open(out + "/manifest.json").read())["seconds"]
+print(json.dumps({"seconds": seconds, "command_seconds": command,
+                  "main_before_s": phases["before"] - cluster_cpu,
+                  "main_during_s": phases["during"],
+                  "main_after_s": end - phases["before"] - phases["during"]}))
 """
 
 
@@ -178,10 +195,20 @@ def run(movie: Path, out: Path, mode: str) -> dict:
     th.join()
     if proc.returncode != 0:
         raise RuntimeError(f"{mode} on {movie.name} failed:\n{stderr[-3000:]}")
-    seconds = json.loads(stdout.strip().splitlines()[-1])["seconds"]
-    return {"seconds": seconds, "peak_mib": peak[0] / 2**20,
-            "main_cpu_s": cpu.get(proc.pid, 0.0),
-            "other_cpu_s": sum(v for k, v in cpu.items() if k != proc.pid),
+    res = json.loads(stdout.strip().splitlines()[-1])
+    roles = {pid: role for pid, (role, _) in own.items()}
+    fork = sum(v for k, v in cpu.items() if roles.get(k) in ("forkserver", "tracker"))
+    other = sum(v for k, v in cpu.items() if k != proc.pid)
+    # on two idle cores: the main process's start (the fork server importing beside it),
+    # then the stacks' work, at best shared evenly by the cores (and at least the main
+    # process's own), then the main process's tail: a lower bound of the wall time
+    during = res["main_during_s"]
+    bound = (max(res["main_before_s"], fork) + max(during, (during + other - fork) / 2)
+             + res["main_after_s"]) if mode != "1" else (
+        res["main_before_s"] + res["main_during_s"] + res["main_after_s"])
+    return {**res, "peak_mib": peak[0] / 2**20,
+            "main_cpu_s": cpu.get(proc.pid, 0.0), "other_cpu_s": other,
+            "idle_bound_s": bound,
             "main_cpu_wait_s": wait.get(proc.pid, 0.0),
             "others_cpu_wait_s": sum(v for k, v in wait.items() if k != proc.pid),
             "processes": " ".join(f"{r}:{m / 2**20:.0f}" for r, m in
@@ -189,7 +216,12 @@ def run(movie: Path, out: Path, mode: str) -> dict:
 
 
 def _cpu_columns(res: dict) -> dict:
-    return {"main_cpu_s": round(res["main_cpu_s"], 2), "other_cpu_s": round(res["other_cpu_s"], 2),
+    return {"command_seconds": round(res["command_seconds"], 2),
+            "idle_bound_s": round(res["idle_bound_s"], 2),
+            "main_before_s": round(res["main_before_s"], 2),
+            "main_during_s": round(res["main_during_s"], 2),
+            "main_after_s": round(res["main_after_s"], 2),
+            "main_cpu_s": round(res["main_cpu_s"], 2), "other_cpu_s": round(res["other_cpu_s"], 2),
             "main_cpu_wait_s": round(res["main_cpu_wait_s"], 2),
             "others_cpu_wait_s": round(res["others_cpu_wait_s"], 2),
             "load_before": round(res["load_before"], 2), "processes_mib": res["processes"]}
@@ -262,7 +294,13 @@ def main(argv=None) -> int:
     ap.add_argument("--distinct", type=int, default=20,
                     help="frames simulated (the movie plays them forward and back)")
     ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--quick", action="store_true", help="60 frames of 512 x 512")
+    ap.add_argument("--quick", action="store_true",
+                    help="60 frames of 512 x 512, and the acceptance movie of 24")
+    ap.add_argument("--acceptance", type=int, default=None, metavar="FRAMES",
+                    help="also a movie of FRAMES frames (the acceptance check's size; "
+                         "default 24 with --quick, none otherwise)")
+    ap.add_argument("--acceptance-only", action="store_true",
+                    help="only the acceptance movie (1 and 2 workers, dask): a minute a repeat")
     ap.add_argument("--costs-only", type=int, default=None, metavar="SIZE",
                     help="only the per-frame cost of each stage at SIZE x SIZE (6 frames)")
     args = ap.parse_args(argv)
@@ -276,8 +314,10 @@ def main(argv=None) -> int:
                   pd.DataFrame([{"stage": k, "seconds_per_frame": round(v, 4)}
                                 for k, v in costs.items()]))
         return 0
-    if args.quick:
+    if args.quick or args.acceptance_only:
         args.frames, args.size = 60, 512
+    if args.acceptance is None and (args.quick or args.acceptance_only):
+        args.acceptance = 24
     if args.frames < 20:
         ap.error("use at least 20 frames")
     rows = []
@@ -289,8 +329,16 @@ def main(argv=None) -> int:
         make_movie(short_movie, frames=args.frames // 10, size=args.size,
                    distinct=args.distinct)
         to_zarr(long_movie, tmp / "long.ome.zarr")
+        movies = {"long": long_movie, "short": short_movie, "long_zarr": tmp / "long.ome.zarr"}
+        if args.acceptance:
+            movies["accept"] = tmp / "accept.tif"
+            make_movie(movies["accept"], frames=args.acceptance, size=args.size,
+                       distinct=args.distinct)
+        if args.acceptance_only:
+            movies = {"accept": movies["accept"]}
         print(f"movie: {args.frames} frames of {args.size} x {args.size} "
-              f"({args.distinct} distinct), short: {args.frames // 10}", flush=True)
+              f"({args.distinct} distinct), short: {args.frames // 10}, acceptance: "
+              f"{args.acceptance or 'none'}", flush=True)
         refs, loads = [], []
         results: dict = {}
         for r in range(args.repeats):
@@ -299,8 +347,7 @@ def main(argv=None) -> int:
             loads.append(os.getloadavg()[0])
             print(f"repeat {r}: reference, 2 processes / 1 on a CPU loop = {refs[-1]:.2f} x; "
                   f"load {loads[-1]:.1f}", flush=True)
-            for name, movie in (("long", long_movie), ("short", short_movie),
-                                ("long_zarr", tmp / "long.ome.zarr")):
+            for name, movie in movies.items():
                 for mode in (("1", "2", "dask") if name != "long_zarr" else ("2",)):
                     out = tmp / f"out_{name}_{mode}_{r}"
                     load_run = os.getloadavg()[0]
@@ -308,11 +355,13 @@ def main(argv=None) -> int:
                     res["ratio_repeat"] = r
                     key = (name, mode)
                     best = results.get(key)
-                    if best is None or res["seconds"] < best["seconds"]:
+                    if best is None or res["command_seconds"] < best["command_seconds"]:
                         results[key] = {**res, "out": out, "load_before": load_run}
                     else:
                         best["peak_mib"] = max(best["peak_mib"], res["peak_mib"])
-                    print(f"  {name:<9} workers={mode:<4} {res['seconds']:7.1f} s  "
+                    print(f"  {name:<9} workers={mode:<4} {res['command_seconds']:7.1f} s "
+                          f"(run_batch {res['seconds']:.1f} s; on two idle cores at least "
+                          f"{res['idle_bound_s']:.1f} s) "
                           f"peak {res['peak_mib']:7.0f} MiB  CPU s main "
                           f"{res['main_cpu_s']:.1f} others {res['other_cpu_s']:.1f}, main "
                           f"waited {res['main_cpu_wait_s']:.1f} s for a CPU (the others' main "
@@ -322,66 +371,83 @@ def main(argv=None) -> int:
         loads.append(os.getloadavg()[0])
         ref, load = max(refs), float(np.mean(loads))
         print(f"reference at the end: {refs[-1]:.2f} x, load {loads[-1]:.1f}", flush=True)
-        for name in ("long", "short"):
+        n_frames = {"long": args.frames, "short": args.frames // 10, "accept": args.acceptance}
+        for name in [n for n in ("long", "short", "accept") if n in movies]:
             ref_files = files(results[(name, "1")]["out"])
+            one = results[(name, "1")]
             for mode in ("1", "2", "dask"):
                 res = results[(name, mode)]
                 same = files(res["out"]) == ref_files
-                rows.append({"movie": name, "frames": args.frames if name == "long"
-                             else args.frames // 10, "size": args.size, "runner": mode,
-                             "seconds": round(res["seconds"], 2),
-                             "speedup": round(results[(name, "1")]["seconds"] / res["seconds"], 3),
+                rows.append({"movie": name, "frames": n_frames[name], "size": args.size,
+                             "runner": mode, "seconds": round(res["seconds"], 2),
+                             "speedup": round(one["seconds"] / res["seconds"], 3),
+                             "command_speedup": round(one["command_seconds"]
+                                                      / res["command_seconds"], 3),
+                             "idle_bound_speedup": round(one["idle_bound_s"]
+                                                         / res["idle_bound_s"], 3),
                              "peak_mib": round(res["peak_mib"], 1), "identical": same,
                              "cpu_loop_reference": round(ref, 3), "load": round(load, 2),
                              **_cpu_columns(res)})
-        tif_tables = {k: v for k, v in files(results[("long", "1")]["out"]).items()
-                      if k.endswith(".csv")}
-        zarr_res = results[("long_zarr", "2")]
-        zarr_tables = {k: v for k, v in files(zarr_res["out"]).items() if k.endswith(".csv")}
-        rows.append({"movie": "long_zarr", "frames": args.frames, "size": args.size,
-                     "runner": "2", "seconds": round(zarr_res["seconds"], 2),
-                     "speedup": round(results[("long", "1")]["seconds"] / zarr_res["seconds"], 3),
-                     "peak_mib": round(zarr_res["peak_mib"], 1),
-                     "identical": tif_tables == zarr_tables,
-                     "cpu_loop_reference": round(ref, 3), "load": round(load, 2),
-                     **_cpu_columns(zarr_res)})
-        man = json.loads((results[("long", "1")]["out"] / "manifest.json").read_text())
-        costs = stage_costs(first, man, args.frames)
+        if "long" in movies:
+            tif_tables = {k: v for k, v in files(results[("long", "1")]["out"]).items()
+                          if k.endswith(".csv")}
+            zarr_res = results[("long_zarr", "2")]
+            zarr_tables = {k: v for k, v in files(zarr_res["out"]).items() if k.endswith(".csv")}
+            rows.append({"movie": "long_zarr", "frames": args.frames, "size": args.size,
+                         "runner": "2", "seconds": round(zarr_res["seconds"], 2),
+                         "speedup": round(results[("long", "1")]["seconds"] / zarr_res["seconds"], 3),
+                         "peak_mib": round(zarr_res["peak_mib"], 1),
+                         "identical": tif_tables == zarr_tables,
+                         "cpu_loop_reference": round(ref, 3), "load": round(load, 2),
+                         **_cpu_columns(zarr_res)})
+            man = json.loads((results[("long", "1")]["out"] / "manifest.json").read_text())
+            costs = stage_costs(first, man, args.frames)
+        else:
+            costs = {}
     table = pd.DataFrame(rows)
     print(table.drop(columns="processes_mib").to_string(index=False))
     print("CPU-loop reference (2 processes / 1), before each repeat and at the end: "
           + ", ".join(f"{v:.2f}" for v in refs) + "; load averages "
           + ", ".join(f"{v:.1f}" for v in loads))
-    mem = {m: table[(table.movie == "long") & (table.runner == m)].peak_mib.iloc[0]
-           / table[(table.movie == "short") & (table.runner == m)].peak_mib.iloc[0]
-           for m in ("1", "2", "dask")}
-    print("peak memory, long / short movie (10 x the frames): "
-          + ", ".join(f"{m}: {v:.2f} x" for m, v in mem.items()))
-    extra = args.frames - args.frames // 10
-    per_frame = {}
-    for m in ("1", "2", "dask"):
-        lo, sh = (table[(table.movie == n) & (table.runner == m)].iloc[0]
-                  for n in ("long", "short"))
-        per_frame[m] = ((lo.main_cpu_s - sh.main_cpu_s) / extra,
-                        (lo.other_cpu_s - sh.other_cpu_s) / extra)
-    # CPU seconds a frame costs (the long movie's minus the short one's, over the frames
-    # between them: start-up and the fixed costs cancel); on two idle cores a 2-worker run
-    # takes at least (main + others) / 2 per frame, and at least main
-    print("CPU seconds per frame (long minus short movie): "
-          + ", ".join(f"{m}: main {a:.3f} + others {b:.3f}" for m, (a, b) in per_frame.items()))
-    one = sum(per_frame["1"])
-    print("so on two idle cores, per frame, 2 workers >= "
-          f"{max(sum(per_frame['2']) / 2, per_frame['2'][0]):.3f} s against "
-          f"{one:.3f} s for 1: at most "
-          f"{one / max(sum(per_frame['2']) / 2, per_frame['2'][0]):.2f} x from the frames")
-    print("seconds per frame (one worker): "
-          + ", ".join(f"{k} {v:.3f}" for k, v in costs.items()))
+    if "long" in movies:
+        mem = {m: table[(table.movie == "long") & (table.runner == m)].peak_mib.iloc[0]
+               / table[(table.movie == "short") & (table.runner == m)].peak_mib.iloc[0]
+               for m in ("1", "2", "dask")}
+        print("peak memory, long / short movie (10 x the frames): "
+              + ", ".join(f"{m}: {v:.2f} x" for m, v in mem.items()))
+        extra = args.frames - args.frames // 10
+        per_frame = {}
+        for m in ("1", "2", "dask"):
+            lo, sh = (table[(table.movie == n) & (table.runner == m)].iloc[0]
+                      for n in ("long", "short"))
+            per_frame[m] = ((lo.main_cpu_s - sh.main_cpu_s) / extra,
+                            (lo.other_cpu_s - sh.other_cpu_s) / extra)
+        # CPU seconds a frame costs (the long movie's minus the short one's, over the frames
+        # between them: start-up and the fixed costs cancel); on two idle cores a 2-worker run
+        # takes at least (main + others) / 2 per frame, and at least main
+        print("CPU seconds per frame (long minus short movie): "
+              + ", ".join(f"{m}: main {a:.3f} + others {b:.3f}" for m, (a, b) in per_frame.items()))
+        one = sum(per_frame["1"])
+        print("so on two idle cores, per frame, 2 workers >= "
+              f"{max(sum(per_frame['2']) / 2, per_frame['2'][0]):.3f} s against "
+              f"{one:.3f} s for 1: at most "
+              f"{one / max(sum(per_frame['2']) / 2, per_frame['2'][0]):.2f} x from the frames")
+        print("seconds per frame (one worker): "
+              + ", ".join(f"{k} {v:.3f}" for k, v in costs.items()))
+    if "accept" in movies:
+        acc = table[table.movie == "accept"].set_index("runner")
+        print(f"acceptance movie ({args.acceptance} frames), the whole `segtopo run` command: "
+              + ", ".join(f"{m} {acc.command_seconds[m]:.1f} s ({acc.command_speedup[m]:.2f} x)"
+                          for m in ("1", "2", "dask"))
+              + "; on two idle cores (CPU seconds, see idle_bound_s): 2 workers at most "
+              f"{acc.idle_bound_speedup['2']:.2f} x, dask {acc.idle_bound_speedup['dask']:.2f} x")
     RESULTS.mkdir(exist_ok=True)
-    suffix = "_quick" if args.quick else ""
+    suffix = "_acceptance" if args.acceptance_only else "_quick" if args.quick else ""
     write_csv(RESULTS / f"long_movie{suffix}.csv", table)
-    write_csv(RESULTS / f"long_movie_stages{suffix}.csv",
-              pd.DataFrame([{"stage": k, "seconds_per_frame": round(v, 4)}
-                            for k, v in costs.items()]))
+    if costs:
+        write_csv(RESULTS / f"long_movie_stages{suffix}.csv",
+                  pd.DataFrame([{"stage": k, "seconds_per_frame": round(v, 4)}
+                                for k, v in costs.items()]))
     ok = table["identical"].all()
     print("all outputs identical" if ok else "OUTPUTS DIFFER")
     return 0 if ok else 1

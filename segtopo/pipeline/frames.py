@@ -44,16 +44,21 @@ from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
-WINDOW = 4
-"""Frames per segmentation task on local workers."""
+WINDOW = 2
+"""Frames per segmentation task on local workers. Small, so that the pipeline fills and
+drains fast: the temporal pass starts when the first window is back, and the last
+windows end together on the workers (a short movie of 20-30 frames is a dozen windows);
+each window but the first also carries the raw frame before it (for the drift), so a
+raw frame is sent twice, a few milliseconds of the 0.4 s it takes to segment."""
 
-CLUSTER_WINDOW = 4
+CLUSTER_WINDOW = 2
 """Frames per segmentation task on a dask cluster. As small as on local workers: a task of
 one frame costs the scheduler about a millisecond, its results are held by the worker until
 they are taken, and the temporal pass starts when the first window is back."""
 
-TABLE_CHUNK = 4
-"""Frames per cell-table task."""
+TABLE_CHUNK = 2
+"""Frames per cell-table task (the last chunk, and so tracking's last frames, waits for
+its frames from the temporal pass)."""
 
 IN_FLIGHT = 2
 """Tasks in flight per worker (one running, one queued)."""
