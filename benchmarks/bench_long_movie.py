@@ -79,13 +79,15 @@ def timed(*a, **k):  # the main process's CPU before, during and after the stack
 batch._execute = timed
 from segtopo.cli import main
 argv = ["run", movie, "-o", out, "--frame-interval", "300", "--quiet"]
-cluster_s = cluster_cpu = 0.0
+cluster_s = cluster_cpu = started = 0.0
 if mode == "dask":
     from distributed import LocalCluster
     t0, c0 = time.perf_counter(), time.process_time()
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                            dashboard_address=":0")
     cluster_s, cluster_cpu = time.perf_counter() - t0, time.process_time() - c0
+    import psutil  # the cluster's processes' own start-up: not the run's
+    started = sum(sum(p.cpu_times()[:2]) for p in psutil.Process().children(recursive=True))
     code = main(argv + ["--scheduler", cluster.scheduler_address])
     command, end = time.perf_counter() - t_start - cluster_s, time.process_time()
     cluster.close()
@@ -97,7 +99,8 @@ seconds = json.loads(open(out + "/manifest.json").read())["seconds"]
 print(json.dumps({"seconds": seconds, "command_seconds": command,
                   "main_before_s": phases["before"] - cluster_cpu,
                   "main_during_s": phases["during"],
-                  "main_after_s": end - phases["before"] - phases["during"]}))
+                  "main_after_s": end - phases["before"] - phases["during"],
+                  "others_started_s": started}))
 """
 
 
@@ -198,10 +201,11 @@ def run(movie: Path, out: Path, mode: str) -> dict:
     res = json.loads(stdout.strip().splitlines()[-1])
     roles = {pid: role for pid, (role, _) in own.items()}
     fork = sum(v for k, v in cpu.items() if roles.get(k) in ("forkserver", "tracker"))
-    other = sum(v for k, v in cpu.items() if k != proc.pid)
-    # on two idle cores: the main process's start (the fork server importing beside it),
-    # then the stacks' work, at best shared evenly by the cores (and at least the main
-    # process's own), then the main process's tail: a lower bound of the wall time
+    other = sum(v for k, v in cpu.items() if k != proc.pid) - res["others_started_s"]
+    # on two idle cores: the main process's start (the fork server importing beside it;
+    # a dask cluster's start-up left out, as from the wall times), then the stacks' work,
+    # at best shared evenly by the cores (and at least the main process's own), then the
+    # main process's tail: a lower bound of the wall time
     during = res["main_during_s"]
     bound = (max(res["main_before_s"], fork) + max(during, (during + other - fork) / 2)
              + res["main_after_s"]) if mode != "1" else (
@@ -391,11 +395,15 @@ def main(argv=None) -> int:
         if "long" in movies:
             tif_tables = {k: v for k, v in files(results[("long", "1")]["out"]).items()
                           if k.endswith(".csv")}
-            zarr_res = results[("long_zarr", "2")]
+            zarr_res, one = results[("long_zarr", "2")], results[("long", "1")]
             zarr_tables = {k: v for k, v in files(zarr_res["out"]).items() if k.endswith(".csv")}
             rows.append({"movie": "long_zarr", "frames": args.frames, "size": args.size,
                          "runner": "2", "seconds": round(zarr_res["seconds"], 2),
-                         "speedup": round(results[("long", "1")]["seconds"] / zarr_res["seconds"], 3),
+                         "speedup": round(one["seconds"] / zarr_res["seconds"], 3),
+                         "command_speedup": round(one["command_seconds"]
+                                                  / zarr_res["command_seconds"], 3),
+                         "idle_bound_speedup": round(one["idle_bound_s"]
+                                                     / zarr_res["idle_bound_s"], 3),
                          "peak_mib": round(zarr_res["peak_mib"], 1),
                          "identical": tif_tables == zarr_tables,
                          "cpu_loop_reference": round(ref, 3), "load": round(load, 2),
