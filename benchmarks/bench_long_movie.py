@@ -1,7 +1,14 @@
 """One long movie: 1 and 2 local workers and a 2-worker Dask LocalCluster, in one run.
 
     python benchmarks/bench_long_movie.py            # 200 frames of 1024 x 1024
-    python benchmarks/bench_long_movie.py --quick    # 60 frames of 512 x 512
+    python benchmarks/bench_long_movie.py --quick    # 60 frames of 512 x 512, and 24
+    python benchmarks/bench_long_movie.py --acceptance-only --repeats 3   # 24 only, ~2.5 min
+
+The 24-frame movie is the size of #17's acceptance check (one stack of >= 20 frames:
+``--workers 2`` >= 1.7 x ``--workers 1``); its rows are timed as the whole ``segtopo run``
+command (``command_seconds``: interpreter start, imports, planning, report), as a user or
+the check would time it (``benchmarks/results/long_movie_acceptance.csv`` with
+``--acceptance-only``).
 
 Builds a synthetic raw time-lapse (segtopo.synthetic.proliferating_timelapse: a drifting,
 dividing tissue, membranes rendered with noise) and a movie a tenth as long (its first
@@ -14,8 +21,14 @@ process each, with ``--workers 1``, ``--workers 2`` and ``--scheduler`` of a 2-w
 the long movie stored as OME-Zarr (``--workers 2``). Printed and written to
 ``benchmarks/results/long_movie.csv``:
 
-* wall time of the run (``run_batch``, without interpreter and cluster start-up), best of
-  ``--repeats``, and the speed-up over one worker;
+* wall time of the whole command (``command_seconds``, without a dask cluster's start-up)
+  and of the run (``run_batch``), best of ``--repeats``, and the speed-ups over one worker;
+* the wall time on two idle cores at least (``idle_bound_s``, from CPU seconds, so not
+  from the load): the main process's CPU before the stacks' work (imports, planning; the
+  fork server imports beside it), then the stacks' work shared evenly by the two cores (at
+  least the main process's own), then the main process's tail (pooled tables, report); the
+  1-worker run's is its CPU time. ``idle_bound_speedup`` is the most 2 workers can gain;
+  filling and draining the pipeline come on top;
 * peak memory: the largest sum of the resident sizes of the run's process tree (the main
   process, its worker processes, the cluster's processes), sampled every 50 ms;
 * whether every output file is byte-identical to the one-worker run (TIFF and OME-Zarr
@@ -104,16 +117,22 @@ print(json.dumps({"seconds": seconds, "command_seconds": command,
 """
 
 
-def make_movie(path: Path, *, frames: int, size: int, distinct: int, seed: int = 0):
-    """A raw TIFF movie of ``frames`` frames, ``distinct`` of them simulated (ping-pong)."""
+def make_movie(path: Path, *, frames: int, size: int, distinct: int, seed: int = 0,
+               images=None):
+    """A raw TIFF movie of ``frames`` frames, ``distinct`` of them simulated (ping-pong).
+
+    ``images``: the simulated frames of an earlier call (the same ``size``, ``distinct`` and
+    ``seed``), not simulated again. Returns them.
+    """
     k = max(2, min(distinct, frames))
-    tl = synthetic.proliferating_timelapse((size, size), n_frames=k, cell_diameter=20.0,
-                                           sigma_A=0.002, seed=seed)
+    if images is None or len(images) < k:
+        images = synthetic.proliferating_timelapse((size, size), n_frames=k, cell_diameter=20.0,
+                                                   sigma_A=0.002, seed=seed).images
     period = 2 * k - 2
     order = [t % period if t % period < k else period - t % period for t in range(frames)]
-    tifffile.imwrite(path, (tl.images[i] for i in order), shape=(frames, size, size),
-                     dtype=tl.images.dtype, photometric="minisblack", metadata={"axes": "TYX"})
-    return tl.images[: min(k, 8)]
+    tifffile.imwrite(path, (images[i] for i in order), shape=(frames, size, size),
+                     dtype=images.dtype, photometric="minisblack", metadata={"axes": "TYX"})
+    return images
 
 
 def to_zarr(tif: Path, store: Path) -> None:
@@ -328,18 +347,21 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="segtopo-long-") as tmp:
         tmp = Path(tmp)
         long_movie, short_movie = tmp / "long.tif", tmp / "short.tif"
-        first = make_movie(long_movie, frames=args.frames, size=args.size,
-                           distinct=args.distinct)
-        make_movie(short_movie, frames=args.frames // 10, size=args.size,
-                   distinct=args.distinct)
-        to_zarr(long_movie, tmp / "long.ome.zarr")
-        movies = {"long": long_movie, "short": short_movie, "long_zarr": tmp / "long.ome.zarr"}
+        movies = {}
+        images = None
+        if not args.acceptance_only:
+            images = make_movie(long_movie, frames=args.frames, size=args.size,
+                                distinct=args.distinct)
+            make_movie(short_movie, frames=args.frames // 10, size=args.size,
+                       distinct=args.distinct, images=images)
+            to_zarr(long_movie, tmp / "long.ome.zarr")
+            movies = {"long": long_movie, "short": short_movie,
+                      "long_zarr": tmp / "long.ome.zarr"}
+            first = images[: min(len(images), 8)]
         if args.acceptance:
             movies["accept"] = tmp / "accept.tif"
             make_movie(movies["accept"], frames=args.acceptance, size=args.size,
-                       distinct=args.distinct)
-        if args.acceptance_only:
-            movies = {"accept": movies["accept"]}
+                       distinct=args.distinct, images=images)
         print(f"movie: {args.frames} frames of {args.size} x {args.size} "
               f"({args.distinct} distinct), short: {args.frames // 10}, acceptance: "
               f"{args.acceptance or 'none'}", flush=True)

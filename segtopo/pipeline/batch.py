@@ -155,11 +155,14 @@ _PRELOAD = ("segtopo.pipeline", "segtopo.io", "segtopo.segment", "segtopo.topolo
 every stage of a stack needs (its figures are drawn with Pillow: no matplotlib)."""
 
 _FRAME_PRELOAD = ("segtopo.pipeline.frames", "segtopo.pipeline.runners", "segtopo.segment",
-                  "segtopo.topology", "segtopo.track.tracker", "segtopo.figures.overlay")
+                  "segtopo.topology", "segtopo.track.tracker", "segtopo.figures.overlay",
+                  "skimage.segmentation", "skimage.measure", "skimage.morphology",
+                  "skimage.filters", "scipy.spatial")
 """What the workers of a frame-parallel run need (segmentation windows, cell tables,
-tracking's first step, figure frames): 1.4 s of CPU to import against 2-2.5 s for
-:data:`_PRELOAD` (3 s with matplotlib, which the workers never use), so the fork server is
-ready before the main process has planned the run."""
+tracking's first step, figure frames, and the modules segmentation imports on its first
+call): 1.5 s of CPU to import against 2-2.5 s for :data:`_PRELOAD` (3 s with matplotlib,
+which the workers never use), so the fork server is ready before the main process has
+planned the run."""
 
 
 def _worker_context(frames: bool = False):
