@@ -363,8 +363,11 @@ def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None
     lines.append(f"  topology  cell tables in chunks of {F.TABLE_CHUNK} frames on the workers "
                  "(with tracking's first step, measuring each frame), written here in frame "
                  "order")
-    rest = [st for st in ("cedh", "track", "sigma", "a_n", "figures")
+    rest = [st for st in ("cedh", "track", "sigma", "a_n")
             if any(st in plan.stages[s.name] for s in plan.stacks)]
+    if any("figures" in plan.stages[s.name] for s in plan.stacks):
+        lines.append("  figures   the overlay and the time-lapse animation's pictures, one part "
+                     "per worker, drawn on the workers and written here")
     if rest:
         lines.append(f"  {', '.join(rest)} here, sequential (cheap beside segmentation; "
                      "tracking links frame t to t+1 in order)")
