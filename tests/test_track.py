@@ -286,7 +286,9 @@ def test_t1_flicker_of_a_short_edge_is_not_counted():
     off = {(1, 2)}
     tracks, pairs = _t1_tables([on, on, off, on, on, on])
     assert len(find_t1(tracks, pairs, persistence=2)) == 0
-    assert len(find_t1(tracks, pairs, persistence=1)) == 2  # lost at 2, gained at 3
+    assert len(find_t1(tracks, pairs, persistence=1, blink=0)) == 2  # lost at 2, gained at 3
+    # a lone loss undone within `blink` frames is an edge that went out of sight
+    assert len(find_t1(tracks, pairs, persistence=1)) == 0
 
 
 def test_t1_change_at_the_end_cannot_be_confirmed():
@@ -352,11 +354,59 @@ def test_t1_both_halves_of_an_exchange_are_dated_at_the_middle_of_the_vertex():
         {"frame": 2, "kind": "lost"}, {"frame": 4, "kind": "gained"}]
 
 
+def test_t1_gain_in_the_last_frame_counts_as_the_other_half_of_a_confirmed_loss():
+    ring = {(1, 2), (1, 3), (2, 4), (3, 4)}
+    # (1, 4) lost at frame 2 and held; (2, 3) appears only in the last frame (4)
+    states = [ring | {(1, 4)}] * 2 + [ring] * 2 + [ring | {(2, 3)}]
+    t1 = find_t1(*_t1_tables(states), persistence=2)
+    assert t1.to_dict("records") == [
+        {"frame": 3, "track_a": 1, "track_b": 4, "kind": "lost"},
+        {"frame": 3, "track_a": 2, "track_b": 3, "kind": "gained"}]
+    # alone (no loss it could complete), a gain in the last frame cannot be confirmed
+    states = [ring] * 4 + [ring | {(2, 3)}]
+    assert len(find_t1(*_t1_tables(states), persistence=2)) == 0
+    # nor can two unconfirmed halves confirm each other
+    states = [ring | {(1, 4)}] * 4 + [ring | {(2, 3)}]
+    assert len(find_t1(*_t1_tables(states), persistence=2)) == 0
+
+
+def test_t1_an_exchange_is_not_paired_with_a_daughter_born_after_the_loss():
+    # (1, 4) lost at frame 2; cell 3 divides at frame 3 into 5 and 6; (2, 5) gained at 4
+    rows = [(t, c, 0) for t in range(7) for c in (1, 2, 4)]
+    rows += [(t, 3, 0) for t in range(3)] + [(t, d, 3) for t in range(3, 7) for d in (5, 6)]
+    tracks = pd.DataFrame(rows, columns=["frame", "track_id", "parent_track_id"])
+    ring = [{(1, 2), (1, 3), (2, 4), (3, 4), (1, 4)}] * 2 + [{(1, 2), (1, 3), (2, 4), (3, 4)}]
+    later = {(1, 2), (1, 5), (2, 4), (4, 5), (5, 6)}
+    states = ring + [later] + [later | {(2, 5)}] * 3
+    pairs = pd.DataFrame([(t, a, b) for t, st in enumerate(states) for a, b in sorted(st)],
+                         columns=["frame", "track_a", "track_b"])
+    t1 = find_t1(tracks, pairs, persistence=2)
+    assert t1[["frame", "track_a", "track_b", "kind"]].to_dict("records") == [
+        {"frame": 2, "track_a": 1, "track_b": 4, "kind": "lost"},
+        {"frame": 4, "track_a": 2, "track_b": 5, "kind": "gained"}]
+
+
+def test_t1_an_edge_out_of_sight_for_a_few_frames_is_no_change_unless_others_meet():
+    ring = {(1, 2), (1, 3), (2, 4), (3, 4)}
+    on, off = ring | {(1, 4)}, ring
+    # (1, 4) gone for 3 frames, nobody else meets: no change with blink >= 3
+    states = [on] * 2 + [off] * 3 + [on] * 3
+    tracks, pairs = _t1_tables(states)
+    assert len(find_t1(tracks, pairs, persistence=2)) == 0
+    assert len(find_t1(tracks, pairs, persistence=2, blink=2)) == 2
+    # the same, but (2, 3) meets while (1, 4) is apart: two exchanges, all four changes
+    states = [on] * 2 + [off | {(2, 3)}] * 3 + [on] * 3
+    t1 = find_t1(*_t1_tables(states), persistence=2)
+    assert t1["kind"].tolist() == ["lost", "gained", "gained", "lost"]
+    with pytest.raises(InputError, match="blink must be a whole number of frames"):
+        find_t1(tracks, pairs, blink=-1)
+
+
 def test_t1_min_edge_ignores_a_blinking_short_contact_and_dates_a_gain_early():
     blink = [0, 0, 1, 0, 2, 0, 0]
     tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in blink])
-    assert len(find_t1(tracks, pairs, persistence=1)) == 4
-    assert len(find_t1(tracks, pairs, persistence=1, min_edge=3)) == 0
+    assert len(find_t1(tracks, pairs, persistence=1, blink=0)) == 4
+    assert len(find_t1(tracks, pairs, persistence=1, blink=0, min_edge=3)) == 0
     grow = [0, 0, 1, 2, 4, 5, 5]
     tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in grow])
     assert find_t1(tracks, pairs, persistence=2, min_edge=3).to_dict("records") == [

@@ -15,6 +15,7 @@ from segtopo._validate import InputError
 MIN_EDGE = 1
 _QUARTET_WINDOW = 4  # frames between the loss and the gain of one exchange, at most
 _PAIR_BLOCK = 4096  # neighbour pairs whose series are walked at once
+BLINK = 3
 
 
 def _check_persistence(persistence) -> int:
@@ -28,6 +29,12 @@ def _check_persistence(persistence) -> int:
     return k
 
 
+def _check_blink(blink) -> int:
+    if isinstance(blink, bool) or not isinstance(blink, (int, np.integer)) or blink < 0:
+        raise InputError(f"blink must be a whole number of frames >= 0, got {blink!r}")
+    return int(blink)
+
+
 def _check_min_edge(min_edge) -> int:
     if isinstance(min_edge, bool) or not isinstance(min_edge, (int, np.integer)) or min_edge < 1:
         raise InputError(f"min_edge must be a whole number of pixels >= 1, got {min_edge!r}")
@@ -35,7 +42,7 @@ def _check_min_edge(min_edge) -> int:
 
 
 def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
-            min_edge: int = MIN_EDGE) -> pd.DataFrame:
+            blink: int = BLINK, min_edge: int = MIN_EDGE) -> pd.DataFrame:
     """Neighbour changes (T1 transitions) between tracked cells that do not divide.
 
     Parameters
@@ -50,8 +57,14 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         A change counts when the new state holds in ``persistence`` consecutive observed
         frames (1 = every change counts). A change back before that (flicker) cancels it;
         changes in the last ``persistence - 1`` frames of a pair's observation cannot be
-        confirmed and are not counted. After a division, the mother is represented by its
-        daughters for this check.
+        confirmed and count only as one half of an exchange whose other half is confirmed
+        (below). After a division, the mother is represented by its daughters for this check.
+    blink : int
+        A lone change (not one half of an exchange) that the same pair undoes by a lone
+        change within ``blink`` frames is dropped with it: an edge that goes out of sight
+        for a few frames while no other pair meets (the 1-px membrane of a label image
+        hides an edge under ~2 px). 0 = off; 3 (the default) chosen by
+        ``benchmarks/bench_t1.py``.
     min_edge : int
         Hysteresis on the contact length (needs ``contact``): a pair has an edge from
         ``min_edge`` px of contact on and none at 0; a shorter contact keeps the last state,
@@ -63,14 +76,15 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     t1 : DataFrame
         Columns ``frame``, ``track_a`` < ``track_b``, ``kind`` (``"gained"`` or ``"lost"``).
         ``frame`` is the first frame of the new state, except for the two halves of one
-        exchange: when the loss of (a, b) is followed within 4 frames by the gain of (c, d)
-        and a and b each touch c and d, both are dated at the middle of the interval
-        (rounded up), since a label image loses the old edge early and shows the new one
-        late. Events are only recorded where both cells exist, undivided, in ``frame - 1``
+        exchange: when the loss of (a, b) is followed within 4 frames by the gain of (c, d),
+        a and b each touch c and d, and the four tracks exist from the frame before the loss
+        to the gain, both are dated at the middle of the interval (rounded up), since a
+        label image loses the old edge early and shows the new one late. Events are only recorded where both cells exist, undivided, in ``frame - 1``
         and ``frame``. Sorted by frame, track_a, track_b.
     """
     k = _check_persistence(persistence)
     L = _check_min_edge(min_edge)
+    blink = _check_blink(blink)
     empty = pd.DataFrame({C.FRAME: pd.Series(dtype=np.int64),
                           "track_a": pd.Series(dtype=np.int64),
                           "track_b": pd.Series(dtype=np.int64),
@@ -141,7 +155,11 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     if not blocks:
         return empty
     out = pd.concat(blocks, ignore_index=True) if len(blocks) > 1 else blocks[0]
-    out = _date_exchanges(out, pf, lo * top + hi, top)
+    born = np.full(top, np.iinfo(np.int64).max, np.int64)
+    born[first.index.to_numpy()] = first.to_numpy()
+    gone = np.full(top, -1, np.int64)
+    gone[last.index.to_numpy()] = last.to_numpy()
+    out = _date_exchanges(out, pf, lo * top + hi, top, born, gone, blink)
     return out.sort_values([C.FRAME, "track_a", "track_b"], ignore_index=True)
 
 
@@ -197,9 +215,13 @@ def _pair_events(ever, presence, skey, scon, top, k, L):
     date = np.where(first_of_pair[starts], starts, np.minimum(date, starts))
     ends = np.append(starts[1:], n)
     length = ends - date
-    # every change whose new state holds k frames counts; undecided runs never do
+    # every change whose new state holds k frames counts; undecided runs never do. The last
+    # run of a pair, shorter than k because the observation ends, is "censored": kept only
+    # as the half of an exchange whose other half is confirmed (see _date_exchanges)
+    last_of_pair = np.append(first_of_pair[1:], True)
     confirmed = (run_state != 0) & (first_of_pair[starts] | (length >= k))
-    keep = np.flatnonzero(confirmed)
+    censored = (run_state != 0) & ~confirmed & last_of_pair[ends - 1]
+    keep = np.flatnonzero(confirmed | censored)
     c_code, c_state = code[starts[keep]], run_state[keep]
     change = np.zeros(keep.size, bool)
     change[1:] = (c_code[1:] == c_code[:-1]) & (c_state[1:] != c_state[:-1])
@@ -212,23 +234,62 @@ def _pair_events(ever, presence, skey, scon, top, k, L):
     out = pd.DataFrame({C.FRAME: frame[d[evt]].astype(np.int64),
                         "track_a": (c_code[evt] // top).astype(np.int64),
                         "track_b": (c_code[evt] % top).astype(np.int64),
-                        "kind": np.where(c_state[evt] > 0, "gained", "lost").astype(object)})
+                        "kind": np.where(c_state[evt] > 0, "gained", "lost").astype(object),
+                        "censored": censored[keep][evt]})
     return out
 
 
-def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top) -> pd.DataFrame:
-    """Date both halves of an exchange at the middle of its four-fold vertex.
+def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top, born, gone,
+                    blink) -> pd.DataFrame:
+    """Pair the loss and the gain of one exchange and date both at the middle of its vertex.
 
     In a label image the old edge vanishes while it is still about a pixel long, and the
     new one shows only once it is 1-2 px long: the loss of (a, b) is seen early, the gain
     of (c, d) late. When a gain follows a loss within ``_QUARTET_WINDOW`` frames and the
     four cells form the quartet of a T1 (a and b each touch c and d in the frame of the
-    gain), both are dated at the middle of the interval.
+    gain, and all four tracks exist from the frame before the loss to the gain: a daughter
+    born in between belongs to another event), both are dated at the middle of the
+    interval. A ``censored`` event (its new state reaches the end of the pair's observation
+    before it could hold ``persistence`` frames) is kept only when paired with a confirmed
+    one: the other half of the exchange stands for the frames that were not observed.
+    A lone change (no other half) undone by a lone change of the same pair within ``blink``
+    frames is dropped with it. ``born`` / ``gone``: first and last frame of each track id.
     """
+    censored = events["censored"].to_numpy()
     gain = events[events["kind"] == "gained"].reset_index()
     loss = events[events["kind"] == "lost"].reset_index()
-    if gain.empty or loss.empty:
-        return events
+    cand = None
+    if not gain.empty and not loss.empty:
+        cand = _exchange_pairs(gain, loss, pair_frame, pair_code, top, born, gone)
+    out = events.drop(columns="censored")
+    paired = np.zeros(len(out), bool)
+    if cand is not None and not cand.empty:
+        paired[cand["index_g"].to_numpy()] = paired[cand["index_l"].to_numpy()] = True
+    keep = ~censored | paired
+    if blink:
+        # a lone loss undone by a lone gain of the same pair within `blink` frames (or the
+        # reverse): the edge went out of sight (or came into it) while no one else met
+        o = out.assign(_p=paired, _i=np.arange(len(out))).sort_values(
+            ["track_a", "track_b", C.FRAME], kind="stable")
+        same = (o["track_a"].to_numpy()[1:] == o["track_a"].to_numpy()[:-1]) & (
+            o["track_b"].to_numpy()[1:] == o["track_b"].to_numpy()[:-1])
+        lone = ~o["_p"].to_numpy() & ~censored[o["_i"].to_numpy()]
+        close = np.diff(o[C.FRAME].to_numpy()) <= blink
+        opp = o["kind"].to_numpy()[1:] != o["kind"].to_numpy()[:-1]
+        hit = same & lone[1:] & lone[:-1] & close & opp
+        idx = o["_i"].to_numpy()
+        keep[idx[1:][hit]] = False
+        keep[idx[:-1][hit]] = False
+    if cand is not None and not cand.empty:
+        mid = ((cand[C.FRAME + "_l"] + cand[C.FRAME + "_g"] + 1) // 2).to_numpy()
+        out.loc[cand["index_g"].to_numpy(), C.FRAME] = mid
+        out.loc[cand["index_l"].to_numpy(), C.FRAME] = mid
+    return out[keep].reset_index(drop=True)
+
+
+def _exchange_pairs(gain, loss, pair_frame, pair_code, top, born, gone) -> pd.DataFrame:
+    """The (gain, loss) rows of ``events`` that are one exchange: ``index_g``, ``index_l``,
+    ``frame_g``, ``frame_l``; one loss per gain and one gain per loss, the closest first."""
     known = np.unique(pair_frame * (top * top) + pair_code)
 
     def touch(fg, x, y):
@@ -246,20 +307,15 @@ def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top) -> pd.Data
         a, b = cand["track_a_l"].to_numpy(), cand["track_b_l"].to_numpy()
         c, d = cand["track_a_g"].to_numpy(), cand["track_b_g"].to_numpy()
         fg = cand[C.FRAME].to_numpy()
-        quartet = ((a != c) & (a != d) & (b != c) & (b != d) & touch(fg, a, c)
-                   & touch(fg, a, d) & touch(fg, b, c) & touch(fg, b, d))
+        fl = fg - dt
+        quartet = ((a != c) & (a != d) & (b != c) & (b != d)
+                   & ~(cand["censored_g"].to_numpy() & cand["censored_l"].to_numpy())
+                   & (born[c] < fl) & (born[d] < fl) & (gone[a] >= fg) & (gone[b] >= fg)
+                   & touch(fg, a, c) & touch(fg, a, d) & touch(fg, b, c) & touch(fg, b, d))
         cand = cand[quartet].assign(dt=dt)
-        cand[C.FRAME + "_g"] = cand[C.FRAME]
-        cand[C.FRAME + "_l"] = cand[C.FRAME] - dt
+        cand[C.FRAME + "_g"] = fg[quartet]
+        cand[C.FRAME + "_l"] = fl[quartet]
         parts.append(cand)
     cand = pd.concat(parts, ignore_index=True)
-    if cand.empty:
-        return events
-    # one loss per gain and one gain per loss, the closest in time first
     cand = cand.sort_values(["dt", "index_g", "index_l"], kind="stable")
-    cand = cand.drop_duplicates("index_g").drop_duplicates("index_l")
-    mid = (cand[C.FRAME + "_l"] + cand[C.FRAME + "_g"] + 1) // 2
-    out = events.copy()
-    out.loc[cand["index_g"].to_numpy(), C.FRAME] = mid.to_numpy()
-    out.loc[cand["index_l"].to_numpy(), C.FRAME] = mid.to_numpy()
-    return out
+    return cand.drop_duplicates("index_g").drop_duplicates("index_l")
