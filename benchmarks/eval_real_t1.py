@@ -1,6 +1,7 @@
 """T1 transitions on the real embryo movie, scored against what the eye sees.
 
-Run: python benchmarks/eval_real_t1.py [--from OUTDIR] [--crops DIR]
+Run: python benchmarks/eval_real_t1.py [--from OUTDIR] [--crops DIR] [--tables FILE]
+[--settings]
 
 The embryo epidermis (21 frames) is segmented (``segment_stack``) and tracked (``track``)
 with the defaults, or an earlier ``segtopo run`` folder is read (``--from OUTDIR``: its
@@ -14,6 +15,11 @@ unsure calls left out) and (true + unsure) / judged (lenient). The judged calls 
 random sample of the interior calls of the defaults, plus a sample of the calls that only the
 naive baseline (every change of contact, ``--persistence 1`` without dating) makes; recall
 cannot be measured this way (no list of every T1 in the movie).
+
+``--settings`` also scores ``find_t1`` at the settings of ``bench_t1.py`` on the same tracks
+and neighbour pairs, each call against every judged call (both samples); ``--tables FILE``
+keeps the tracks and pairs of the run in FILE (a pickle) and reads them from it when it exists,
+so another checkout's ``find_t1`` (on PYTHONPATH) is scored on the very same tracking.
 
 ``--crops DIR`` writes one PNG per call of the sample (raw frames t-2 .. t+2, 5 x enlarged,
 bottom row with our outlines: the pair that loses contact in red and orange, the pair that
@@ -30,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from bench_t1 import naive_t1  # the same baseline as on the synthetic movies
+from bench_t1 import SETTINGS, naive_t1  # the same baseline as on the synthetic movies
 
 ROOT = Path(__file__).resolve().parent
 DATA = ROOT.parent.parent / "shared" / "data"
@@ -178,6 +184,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--from", dest="src", help="a segtopo run folder of the embryo movie")
     p.add_argument("--crops", help="folder for the PNGs of the sample")
+    p.add_argument("--tables", help="pickle of the run's tracks and pairs (read if present)")
+    p.add_argument("--settings", action="store_true", help="score the bench_t1 settings too")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     raw = np.stack([tifffile.imread(f) for f in sorted(EMBRYO.glob("CropStack*.tif"))])
@@ -193,10 +201,17 @@ def main(argv=None):
             lut[rows["ctc_label"].to_numpy()] = rows["track_id"].to_numpy()
             labels.append(lut[m])
         labels = np.stack(labels)
+    elif args.tables and Path(args.tables).is_file():
+        from segtopo.track import find_t1
+
+        tracks, pairs = pd.read_pickle(args.tables)
+        t1, labels = find_t1(tracks, pairs), None
     else:
         res = _run(raw)
-        tracks, t1 = res.tracks, res.t1
+        tracks, t1, pairs = res.tracks, res.t1, res.pairs
         labels = None
+        if args.tables:
+            pd.to_pickle((tracks, pairs), args.tables)
     if labels is not None:
         parts = []
         for t, lab in enumerate(labels):
@@ -204,8 +219,6 @@ def main(argv=None):
             parts.append(pd.DataFrame({"frame": t, "track_a": pr["label_a"],
                                        "track_b": pr["label_b"]}))
         pairs = pd.concat(parts, ignore_index=True)
-    else:
-        pairs = res.pairs
     default = calls_from(t1, tracks)
     naive = calls_from(naive_t1(tracks, pairs), tracks)
     if args.crops:
@@ -239,6 +252,17 @@ def main(argv=None):
                  f"{r['unsure']} unsure): " if "judged" in r else "")
         print(f"embryo, interior T1 calls, {r['calls']}: {r['calls_n']} calls, {extra}precision "
               f"{r['precision']:.2f} (lenient {r['precision_lenient']:.2f})")
+    if args.settings:
+        from segtopo.track import find_t1
+
+        for name, kw in SETTINGS:
+            ev = naive_t1(tracks, pairs) if kw is None else find_t1(tracks, pairs, **kw)
+            c = calls_from(ev, tracks)
+            s = score(c[~c["border"]], judged)
+            rows.append({"calls": name, "calls_n": int((~c["border"]).sum()), **s})
+            print(f"  {name}: {rows[-1]['calls_n']} interior calls, {s['judged']} judged "
+                  f"({s['true']} true, {s['false']} false, {s['unsure']} unsure): precision "
+                  f"{s['precision']:.2f} (lenient {s['precision_lenient']:.2f})")
     write_csv(ROOT / "results" / "real_t1.csv", pd.DataFrame(rows))
     print(f"({time.perf_counter() - t0:.0f} s) wrote {ROOT / 'results' / 'real_t1.csv'}")
 

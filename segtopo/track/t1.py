@@ -255,16 +255,12 @@ def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top, born, gone
     A lone change (no other half) undone by a lone change of the same pair within ``blink``
     frames is dropped with it. ``born`` / ``gone``: first and last frame of each track id.
     """
+    events = events.reset_index(drop=True)
     censored = events["censored"].to_numpy()
-    gain = events[events["kind"] == "gained"].reset_index()
-    loss = events[events["kind"] == "lost"].reset_index()
-    cand = None
-    if not gain.empty and not loss.empty:
-        cand = _exchange_pairs(gain, loss, pair_frame, pair_code, top, born, gone)
+    g, l_ = _exchange_pairs(events, pair_frame, pair_code, top, born, gone)
     out = events.drop(columns="censored")
     paired = np.zeros(len(out), bool)
-    if cand is not None and not cand.empty:
-        paired[cand["index_g"].to_numpy()] = paired[cand["index_l"].to_numpy()] = True
+    paired[g] = paired[l_] = True
     keep = ~censored | paired
     if blink:
         # a lone loss undone by a lone gain of the same pair within `blink` frames (or the
@@ -280,16 +276,15 @@ def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top, born, gone
         idx = o["_i"].to_numpy()
         keep[idx[1:][hit]] = False
         keep[idx[:-1][hit]] = False
-    if cand is not None and not cand.empty:
-        mid = ((cand[C.FRAME + "_l"] + cand[C.FRAME + "_g"] + 1) // 2).to_numpy()
-        out.loc[cand["index_g"].to_numpy(), C.FRAME] = mid
-        out.loc[cand["index_l"].to_numpy(), C.FRAME] = mid
+    frame = out[C.FRAME].to_numpy().copy()
+    frame[g] = frame[l_] = (frame[g] + frame[l_] + 1) // 2
+    out[C.FRAME] = frame
     return out[keep].reset_index(drop=True)
 
 
-def _exchange_pairs(gain, loss, pair_frame, pair_code, top, born, gone) -> pd.DataFrame:
-    """The (gain, loss) rows of ``events`` that are one exchange: ``index_g``, ``index_l``,
-    ``frame_g``, ``frame_l``; one loss per gain and one gain per loss, the closest first."""
+def _exchange_pairs(events, pair_frame, pair_code, top, born, gone):
+    """The exchanges among ``events``: (gain row, loss row) positions, one loss per gain and
+    one gain per loss, the closest in time first (then the earlier rows)."""
     known = np.unique(pair_frame * (top * top) + pair_code)
 
     def touch(fg, x, y):
@@ -297,25 +292,34 @@ def _exchange_pairs(gain, loss, pair_frame, pair_code, top, born, gone) -> pd.Da
         pos = np.minimum(np.searchsorted(known, key), known.size - 1)
         return known[pos] == key
 
-    # every loss with every gain of the same or one of the next _QUARTET_WINDOW frames, kept
-    # only when the four cells form a quartet (filtered per offset: the pairs of one offset
-    # are every gain times every loss of a frame)
+    frame = events[C.FRAME].to_numpy()
+    ta, tb = events["track_a"].to_numpy(), events["track_b"].to_numpy()
+    cens = events["censored"].to_numpy()
+    gained = (events["kind"] == "gained").to_numpy()
+    gi = np.flatnonzero(gained)
+    li = np.flatnonzero(~gained)
+    li = li[np.argsort(frame[li], kind="stable")]
+    lf = frame[li]
+    # every gain with every loss of the same or one of the _QUARTET_WINDOW frames before,
+    # kept only when the four cells form a quartet (built per offset, with numpy)
     parts = []
     for dt in range(_QUARTET_WINDOW + 1):
-        cand = gain.merge(loss.assign(**{C.FRAME: loss[C.FRAME] + dt}), on=C.FRAME,
-                          suffixes=("_g", "_l"))
-        a, b = cand["track_a_l"].to_numpy(), cand["track_b_l"].to_numpy()
-        c, d = cand["track_a_g"].to_numpy(), cand["track_b_g"].to_numpy()
-        fg = cand[C.FRAME].to_numpy()
+        lo = np.searchsorted(lf, frame[gi] - dt, "left")
+        n = np.searchsorted(lf, frame[gi] - dt, "right") - lo
+        g = np.repeat(gi, n)
+        l_ = li[np.repeat(lo, n) + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)]
+        a, b, c, d = ta[l_], tb[l_], ta[g], tb[g]
+        fg = frame[g]
         fl = fg - dt
-        quartet = ((a != c) & (a != d) & (b != c) & (b != d)
-                   & ~(cand["censored_g"].to_numpy() & cand["censored_l"].to_numpy())
-                   & (born[c] < fl) & (born[d] < fl) & (gone[a] >= fg) & (gone[b] >= fg)
-                   & touch(fg, a, c) & touch(fg, a, d) & touch(fg, b, c) & touch(fg, b, d))
-        cand = cand[quartet].assign(dt=dt)
-        cand[C.FRAME + "_g"] = fg[quartet]
-        cand[C.FRAME + "_l"] = fl[quartet]
-        parts.append(cand)
-    cand = pd.concat(parts, ignore_index=True)
-    cand = cand.sort_values(["dt", "index_g", "index_l"], kind="stable")
-    return cand.drop_duplicates("index_g").drop_duplicates("index_l")
+        ok = ((a != c) & (a != d) & (b != c) & (b != d) & ~(cens[g] & cens[l_])
+              & (born[c] < fl) & (born[d] < fl) & (gone[a] >= fg) & (gone[b] >= fg))
+        g, l_, a, b, c, d, fg = g[ok], l_[ok], a[ok], b[ok], c[ok], d[ok], fg[ok]
+        ok = touch(fg, a, c) & touch(fg, a, d) & touch(fg, b, c) & touch(fg, b, d)
+        parts.append(np.stack([np.full(int(ok.sum()), dt), g[ok], l_[ok]]))
+    dt, g, l_ = np.concatenate(parts, axis=1)
+    order = np.lexsort((l_, g, dt))
+    g, l_ = g[order], l_[order]
+    first = np.sort(np.unique(g, return_index=True)[1])
+    g, l_ = g[first], l_[first]
+    first = np.sort(np.unique(l_, return_index=True)[1])
+    return g[first], l_[first]
