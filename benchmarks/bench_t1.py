@@ -136,8 +136,8 @@ def true_changes(movie) -> pd.DataFrame:
     frames after her last one, and a change runs over the frames between two states that
     hold (``first`` .. ``last``, usually one frame). Columns: ``first``, ``last``, ``track_a``,
     ``track_b``, ``kind``, ``long`` (the two cells' own edge is >= MIN_EDGE px in one of the
-    3 frames on its side), ``see_first`` .. ``see_last`` (the frames a label image can show the change
-    at: the edge's frames under VISIBLE px before a loss or after a gain are added).
+    3 frames on its side), ``see_first`` .. ``see_last`` (the frames a label image can show
+    the change at: the edge's frames under VISIBLE px before a loss or after a gain added).
     """
     tr = movie.tracks[["frame", "track_id", "parent_track_id"]].astype(np.int64)
     first = tr.groupby("track_id")["frame"].min()

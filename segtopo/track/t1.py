@@ -79,8 +79,9 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         exchange: when the loss of (a, b) is followed within 4 frames by the gain of (c, d),
         a and b each touch c and d, and the four tracks exist from the frame before the loss
         to the gain, both are dated at the middle of the interval (rounded up), since a
-        label image loses the old edge early and shows the new one late. Events are only recorded where both cells exist, undivided, in ``frame - 1``
-        and ``frame``. Sorted by frame, track_a, track_b.
+        label image loses the old edge early and shows the new one late. Events are only
+        recorded where both cells exist, undivided, in ``frame - 1`` and ``frame``. Sorted
+        by frame, track_a, track_b.
     """
     k = _check_persistence(persistence)
     L = _check_min_edge(min_edge)
@@ -283,8 +284,10 @@ def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top, born, gone
 
 
 def _exchange_pairs(events, pair_frame, pair_code, top, born, gone):
-    """The exchanges among ``events``: (gain row, loss row) positions, one loss per gain and
-    one gain per loss, the closest in time first (then the earlier rows)."""
+    """The exchanges among ``events``: positions of their gain rows and of their loss rows.
+
+    One loss per gain and one gain per loss, the closest in time first (then earlier rows).
+    """
     known = np.unique(pair_frame * (top * top) + pair_code)
 
     def touch(fg, x, y):
