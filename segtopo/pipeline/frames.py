@@ -18,8 +18,11 @@ the level of stacks. Its frame-wise work is spread instead:
   frame cross every window's start), and the plan says so.
 * **topology**: cell tables of chunks of frames, computed on the workers, concatenated in
   frame order.
-* tracking, sigma_n, a_n, CEDH and figures run in the main process, sequentially (they
-  are cheap beside segmentation, and tracking links frame t to t+1 in order).
+* tracking, sigma_n, a_n and CEDH run in the main process, sequentially (they are cheap
+  beside segmentation, and tracking links frame t to t+1 in order).
+* **figures**: the overlay and the time-lapse animation's pictures, in one part per
+  worker, are drawn on the workers from the stack's outputs and written by the main
+  process (:func:`segtopo.pipeline.runners.figure_part`).
 
 The stages are pipelined: the labels the temporal pass yields go, frame by frame, to the
 ``labels.tif`` writer and to the stages that read them (:class:`Broadcast`): the cell
