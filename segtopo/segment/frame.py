@@ -10,6 +10,8 @@ Imports: the ground floor (``segtopo._validate``) and the step modules of
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
 from segtopo._validate import (
@@ -22,7 +24,7 @@ from segtopo._validate import (
 from segtopo.segment._shared import _blur, _relabel_sequential, _to_pixels
 from segtopo.segment.corrections import _apply_corrections, _check_correction
 from segtopo.segment.diameter import estimate_cell_diameter
-from segtopo.segment.slivers import _split_edge_slivers
+from segtopo.segment.slivers import _split_edge_slivers, _split_needed_slivers
 from segtopo.segment.vertices import _resolve_vertices
 from segtopo.segment.watershed import (
     _FINE_REL,
@@ -61,7 +63,7 @@ def segment(
     correction=None,
     min_area: float | None = None,
     edge_fragments: float = 0.2,
-    edge_slivers: bool = True,
+    edge_slivers: bool | Literal["interior"] | None = None,
     watershed_line: bool = False,
     resolve_vertices: bool = False,
 ) -> np.ndarray:
@@ -121,11 +123,17 @@ def segment(
         Cells cut by the image edge whose area is below this fraction of the
         median cell area (and which are at least 5 px thick) become background
         0; their neighbours then count as border cells. 0 keeps every fragment.
-    edge_slivers : bool
+    edge_slivers : bool, "interior" or None
         Give their own label to slivers of cells mostly outside the field of view:
         strips 2 px to ``cell_diameter / 4`` deep between a membrane and the image edge
-        (step 6 of the package documentation). Not done with user ``seeds``, nor for
-        cells that a correction mark touches.
+        (step 6 of the package documentation). ``"interior"``: only the slivers that
+        touch an interior cell (one meeting the image edge along at most 2 px), whose
+        neighbour count needs them; a sliver between cut cells changes no count that is
+        kept, shows too little to tell a cell from the blur beyond a membrane, and goes
+        back to its cell (the embryo's annotator draws those as outside). True: every
+        sliver. False: none. None (default): ``"interior"`` here, True in
+        :func:`segment_stack` (the rule its tracking figures were measured with). Not done
+        with user ``seeds``, nor for cells that a correction mark touches.
     watershed_line : bool
         False (default): cells touch directly. True: cells are separated by
         1-pixel membrane lines of label 0.
@@ -192,6 +200,12 @@ def _segment_image(
     h = check_positive(h, name="h", allow_zero=True)
     merge_threshold = check_positive(merge_threshold, name="merge_threshold", allow_zero=True)
     edge_fragments = check_positive(edge_fragments, name="edge_fragments", allow_zero=True)
+    if edge_slivers is None:
+        edge_slivers = "interior"
+    elif not (isinstance(edge_slivers, bool | np.bool_)
+              or (isinstance(edge_slivers, str) and edge_slivers == "interior")):
+        raise InputError(
+            f"edge_slivers must be True, False or 'interior', got {edge_slivers!r}")
     if seeds is not None:
         seeds = check_labels(seeds, name="seeds")
         check_same_shape(image, seeds, name_a="image", name_b="seeds")
@@ -230,7 +244,8 @@ def _segment_image(
         edge_fragments=edge_fragments,
         lines=watershed_line,
         vertices=resolve_vertices,
-        slivers=edge_slivers and seeds is None,
+        slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
+        if seeds is None else False,
     )
 
 
@@ -288,7 +303,8 @@ def _segment(
         lab[~mask] = 0
     if slivers:
         keep = None if corr is None else np.unique(lab[corr != 0])
-        lab = _split_edge_slivers(lab, g, diameter, keep)
+        split = _split_needed_slivers if slivers == "interior" else _split_edge_slivers
+        lab = split(lab, g, diameter, keep)
     if vertices:
         lab = _resolve_vertices(lab, g, diameter)
     if edge_fragments > 0:

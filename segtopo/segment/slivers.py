@@ -17,6 +17,45 @@ from segtopo.segment.watershed import _cores
 _SLIVER_DEPTH_REL = 4  # edge slivers up to diameter / _SLIVER_DEPTH_REL px deep are looked for
 _SLIVER_RIDGE = 0.5  # ... behind a membrane ridge of >= this x the image's median membrane ridge
 _SLIVER_DIP = 0.15  # ... which the edge pixel lies below by >= this x the median ridge
+_INNER_TOUCH = 2  # a cell meeting the image edge along <= this many pixels counts as interior
+
+
+def _split_needed_slivers(lab: np.ndarray, g: np.ndarray, diameter: float, keep=None):
+    """:func:`_split_edge_slivers`, keeping only the slivers that an interior cell touches.
+
+    A sliver tells the neighbour count of the cells it touches. When they all reach the
+    image edge (cut cells, left out of every count), the sliver changes no count that is
+    kept, and a 2-5 px strip shows too little to tell a cell from the blur beyond a
+    membrane (the embryo's annotator draws such strips as outside). A sliver touching a
+    cell that meets the image edge along at most ``_INNER_TOUCH`` px (including the cell
+    it was cut from, which the split may have freed from the edge) is kept: that cell's
+    count needs it. Dropped slivers go back to the cell they were cut from.
+    """
+    out = _split_edge_slivers(lab, g, diameter, keep)
+    top = int(lab.max(initial=0))
+    n = int(out.max(initial=0))
+    if n <= top:
+        return out
+    rim = np.concatenate([out[0], out[-1], out[:, 0], out[:, -1]])
+    inner = np.bincount(rim, minlength=n + 1) <= _INNER_TOUCH
+    inner[0] = False
+    # slivers lie in the strips along the edges: their contacts are found there
+    d = 2 * max(2, int(round(diameter / _SLIVER_DEPTH_REL))) + 2
+    strips = [_contact_pairs(s)[:2] for s in (out[:d], out[-d:], out[:, :d], out[:, -d:])]
+    la = np.concatenate([p[0] for p in strips])
+    lb = np.concatenate([p[1] for p in strips])
+    needed = np.zeros(n + 1, bool)
+    for a, b in ((la, lb), (lb, la)):
+        needed[a[(a > top) & inner[b]]] = True
+    drop = (out > top) & ~needed[out]
+    if not drop.any():
+        return out
+    res = np.where(drop, lab, out)
+    # the kept slivers numbered on after the existing labels again, in their order
+    kept = np.flatnonzero(needed[top + 1 :]) + top + 1
+    lut = np.arange(n + 1, dtype=out.dtype)
+    lut[kept] = top + 1 + np.arange(kept.size, dtype=out.dtype)
+    return lut[res]
 
 
 def _split_edge_slivers(lab: np.ndarray, g: np.ndarray, diameter: float, keep=None):

@@ -187,6 +187,12 @@ def segment_frames(frames: Iterable, *, drift: bool = False, carry_correction: b
     # frames lets a faint junction merge in one frame and not the next, which the tracker
     # reads as divisions (embryo: confirmed precision 0.891 -> 0.714, README)
     options["merge_shape"] = False
+    # ... and every edge sliver (a single frame keeps only those an interior cell touches;
+    # movies stay as the tracking figures were measured). None is "the default" (a scene
+    # passes every option of segment(), its defaults included)
+    options["edge_slivers"] = True
+    if kwargs.get("edge_slivers", True) is None:
+        kwargs.pop("edge_slivers")
     for key in kwargs:
         if key not in options:
             raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")
