@@ -8,7 +8,7 @@ from test_segment import matched
 from segtopo import segment as seg
 from segtopo import synthetic
 from segtopo.segment.frame import _smoothing_rel
-from segtopo.segment.watershed import _contrast_to_noise
+from segtopo.segment.watershed import _contrast_to_noise, _membrane_width
 
 
 def f1(pred, truth):
@@ -32,6 +32,20 @@ def test_contrast_to_noise_rises_with_the_snr_and_sets_the_smoothing():
     assert cnr[0] < 7 < cnr[1] < cnr[2]
     assert _smoothing_rel(cnr[0]) == 10.0 and _smoothing_rel(cnr[2]) == 12.0
     assert _smoothing_rel(8.0) == pytest.approx(11.0)
+
+
+def test_membrane_width_grows_with_the_blur_and_caps_the_smoothing(monkeypatch):
+    """PSF sigma 3 px on 20-px cells: the smoothing of noisy images would add to a blur that
+    already fills the small cells; capped, the small cells keep their seeds."""
+    t = synthetic.voronoi_tissue((240, 280), cell_diameter=20, seed=4)
+    widths = [_membrane_width(synthetic.render_membrane(t.labels, blur_sigma=b, seed=4)
+                              .astype(np.float32), 20.0) for b in (0.5, 1.0, 2.0, 3.0)]
+    assert widths == sorted(widths) and widths[3] - widths[1] > 0.8
+    image = synthetic.render_membrane(t.labels, blur_sigma=3.0, seed=4)
+    ours = f1(seg.segment(image), t.labels)
+    monkeypatch.setattr("segtopo.segment.frame._TOTAL_REL", 1.0)  # no cap
+    uncapped = f1(seg.segment(image), t.labels)
+    assert ours > uncapped + 0.005, (ours, uncapped)
 
 
 def test_noisy_8bit_small_cells_beat_the_naive_watershed(monkeypatch):
@@ -92,8 +106,9 @@ def test_a_movie_keeps_the_contrast_only_merge_rule():
     t = synthetic.voronoi_tissue((200, 240), cell_diameter=26, seed=1)
     image = synthetic.render_membrane(t.labels, noise=1 / 8, illumination=0.5,
                                       membrane_variation=0.5, seed=1)
-    (movie,) = list(seg.segment_stack([image]))
-    np.testing.assert_array_equal(movie, seg.segment(image, merge_shape=False))
-    assert not np.array_equal(movie, seg.segment(image))
+    (movie,) = list(seg.segment_stack([image]))  # movies keep every edge sliver too
+    np.testing.assert_array_equal(movie, seg.segment(image, merge_shape=False,
+                                                     edge_slivers=True))
+    assert not np.array_equal(movie, seg.segment(image, edge_slivers=True))
     (shaped,) = list(seg.segment_stack([image], merge_shape=True))
-    np.testing.assert_array_equal(shaped, seg.segment(image))
+    np.testing.assert_array_equal(shaped, seg.segment(image, edge_slivers=True))

@@ -148,16 +148,16 @@ def test_default_keeps_the_slivers_an_interior_cell_needs(tissues):
         slivers = [k for p, k in in_on.items() if p not in _cells_by_pixels(off)
                    and rim[k] > 0 and len(p) < 0.2 * np.median(np.bincount(on.ravel())[1:])]
         for k in slivers:
-            needed = any(rim[j] <= 2 for j in nb.get(k, ()))
+            needed = any(rim[j] <= 20 / 3 for j in nb.get(k, ()))
             pix = next(p for p, j in in_on.items() if j == k)
             assert (pix in in_inner) == needed
             kept += needed
             dropped += not needed
-        # no cell meeting the image edge along <= 2 px changes its neighbour count
+        # no cell meeting the image edge along <= D / 3 px changes its neighbour count
         t_on = topology.cell_table(on).set_index("label")
         t_in = topology.cell_table(inner).set_index("label")
         for p, k in in_on.items():
-            if rim[k] <= 2 and p in in_inner:
+            if rim[k] <= 20 / 3 and p in in_inner:
                 assert t_on.n_neighbors[k] == t_in.n_neighbors[in_inner[p]]
     assert kept >= 3 and dropped >= 3  # both cases are exercised
 

@@ -38,6 +38,7 @@ from segtopo.segment.watershed import (
     _cores,
     _drop_edge_fragments,
     _flatten,
+    _membrane_width,
     _merge_weak,
     _restore_vanished,
     _ridge_map,
@@ -46,6 +47,7 @@ from segtopo.segment.watershed import (
 _SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL on clean images ...
 _SMOOTH_REL_NOISY = 10  # ... and diameter / _SMOOTH_REL_NOISY on noisy ones:
 _CNR_NOISY, _CNR_CLEAN = 6.0, 10.0  # contrast-to-noise ratios of the two ends (linear between)
+_TOTAL_REL = 6.44  # smoothing and membrane width add up to at most diameter / _TOTAL_REL
 
 
 def segment(
@@ -127,7 +129,8 @@ def segment(
         Give their own label to slivers of cells mostly outside the field of view:
         strips 2 px to ``cell_diameter / 4`` deep between a membrane and the image edge
         (step 6 of the package documentation). ``"interior"``: only the slivers that
-        touch an interior cell (one meeting the image edge along at most 2 px), whose
+        touch an interior cell (one meeting the image edge along at most a third of
+        ``cell_diameter`` px, at a corner), whose
         neighbour count needs them; a sliver between cut cells changes no count that is
         kept, shows too little to tell a cell from the blur beyond a membrane, and goes
         back to its cell (the embryo's annotator draws those as outside). True: every
@@ -225,7 +228,10 @@ def _segment_image(
     diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
     diameter = float(max(diameter, 3.0))
     if smoothing is None:
-        sigma = max(0.7, diameter / _smoothing_rel(_contrast_to_noise(f, diameter)))
+        sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter))
+        # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
+        room = (diameter / _TOTAL_REL) ** 2 - _membrane_width(f, diameter) ** 2
+        sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing
     if min_area is None:

@@ -17,18 +17,19 @@ from segtopo.segment.watershed import _cores
 _SLIVER_DEPTH_REL = 4  # edge slivers up to diameter / _SLIVER_DEPTH_REL px deep are looked for
 _SLIVER_RIDGE = 0.5  # ... behind a membrane ridge of >= this x the image's median membrane ridge
 _SLIVER_DIP = 0.15  # ... which the edge pixel lies below by >= this x the median ridge
-_INNER_TOUCH = 2  # a cell meeting the image edge along <= this many pixels counts as interior
+_INNER_TOUCH_REL = 1 / 3  # a cell meeting the image edge along <= diameter / 3 px is interior
 
 
 def _split_needed_slivers(lab: np.ndarray, g: np.ndarray, diameter: float, keep=None):
     """:func:`_split_edge_slivers`, keeping only the slivers that an interior cell touches.
 
-    A sliver tells the neighbour count of the cells it touches. When they all reach the
-    image edge (cut cells, left out of every count), the sliver changes no count that is
-    kept, and a 2-5 px strip shows too little to tell a cell from the blur beyond a
-    membrane (the embryo's annotator draws such strips as outside). A sliver touching a
-    cell that meets the image edge along at most ``_INNER_TOUCH`` px (including the cell
-    it was cut from, which the split may have freed from the edge) is kept: that cell's
+    A sliver tells the neighbour count of the cells it touches. When they are all cut by
+    the image edge (left out of every count), the sliver changes no count that is kept,
+    and a 2-5 px strip shows too little to tell a cell from the blur beyond a membrane
+    (the embryo's annotator draws such strips as outside). A sliver is kept when one of
+    the cells it touches (the cell it was cut from included: the split may have freed it
+    from the edge) meets the image edge along at most ``_INNER_TOUCH_REL x diameter`` px
+    (at least 2): a cell of the interior that only reaches the edge at a corner, whose
     count needs it. Dropped slivers go back to the cell they were cut from.
     """
     out = _split_edge_slivers(lab, g, diameter, keep)
@@ -37,7 +38,7 @@ def _split_needed_slivers(lab: np.ndarray, g: np.ndarray, diameter: float, keep=
     if n <= top:
         return out
     rim = np.concatenate([out[0], out[-1], out[:, 0], out[:, -1]])
-    inner = np.bincount(rim, minlength=n + 1) <= _INNER_TOUCH
+    inner = np.bincount(rim, minlength=n + 1) <= max(2.0, _INNER_TOUCH_REL * diameter)
     inner[0] = False
     # slivers lie in the strips along the edges: their contacts are found there
     d = 2 * max(2, int(round(diameter / _SLIVER_DEPTH_REL))) + 2

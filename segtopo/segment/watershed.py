@@ -54,6 +54,33 @@ def _contrast_to_noise(f: np.ndarray, diameter: float) -> float:
     return contrast / noise if noise > 0 else np.inf
 
 
+_WIDTH_SIGMA = 1.5  # the membrane width is read from the Hessian of the image smoothed this much
+
+
+def _membrane_width(f: np.ndarray, diameter: float) -> float:
+    """Gaussian width (sigma, px) of the membrane profile: the PSF and the membrane itself.
+
+    On the central crop of :func:`_contrast_to_noise`, flattened and smoothed by
+    ``_WIDTH_SIGMA``: at the ridge pixels (brightest 8 %, curving down across), a
+    Gaussian profile of width ``S`` has height / curvature ``= -S**2``; the median of that
+    over the ridges, less the smoothing's own ``_WIDTH_SIGMA**2``. It reads 1.3-1.6 px on
+    synthetic images of PSF sigma 1 (1-px membranes; 1.7 for 4-px ones), 2.0 at PSF 2,
+    2.5 at PSF 3 (it reads wide profiles short) and 1.85 on the embryo frames.
+    """
+    h, w = f.shape
+    y0, x0 = max(0, (h - _CNR_CROP) // 2), max(0, (w - _CNR_CROP) // 2)
+    fs = _blur(_flatten(f[y0 : y0 + _CNR_CROP, x0 : x0 + _CNR_CROP], diameter), _WIDTH_SIGMA)
+    gy, gx = np.gradient(fs)
+    gyy, gyx = np.gradient(gy)
+    _, gxx = np.gradient(gx)
+    across = 0.5 * (gxx + gyy) - np.sqrt(0.25 * (gxx - gyy) ** 2 + gyx**2)
+    ridge = (fs > np.percentile(fs, 92)) & (across < 0)
+    if not ridge.any():
+        return 0.0
+    s2 = float(np.median((fs - np.median(fs))[ridge] / -across[ridge]))
+    return float(np.sqrt(max(s2 - _WIDTH_SIGMA**2, 0.0)))
+
+
 def _coarse_factor(diameter: float) -> int:
     """Block size of the coarse grid: cells are 10-20 coarse pixels across (at most 4)."""
     return int(max(1, min(4, diameter // _COARSE_CELL)))
