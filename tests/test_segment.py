@@ -483,8 +483,8 @@ def test_embryo_segmentation_matches_the_manual_cells(frame):
     truth = np.where(manual == 1, 0, manual)
     ok, n_pred, n_true = matched(ours, truth)
     f1 = 2 * ok / (n_pred + n_true)
-    assert f1 >= 0.93, f1
+    assert f1 >= 0.945, f1  # issue 13's "no regression" bound; measured 0.946 / 0.948
     ours_f = _interior_fractions(cell_table(ours))
     manual_f = _interior_fractions(cell_table(manual, background=1))
     l1 = np.abs(ours_f - manual_f).sum()
-    assert l1 <= 0.06, l1
+    assert l1 <= 0.05, l1  # measured 0.023 / 0.027

@@ -82,6 +82,16 @@ def test_two_cells_make_a_pinched_union_and_two_halves_a_convex_one():
     assert got.tolist() == [False, True]
 
 
+def test_a_firmer_boundary_merges_only_into_a_union_as_convex_as_one_cell():
+    from segtopo.segment.watershed import _convex_unions
+
+    lab = np.zeros((40, 90), np.int32)
+    lab[5:35, 5:20], lab[5:35, 20:35] = 1, 2  # a rectangle cut in two halves
+    lab[5:20, 45:60], lab[18:33, 58:73] = 3, 4  # two squares meeting at a corner
+    pa, pb = np.array([1, 3]), np.array([2, 4])
+    assert _convex_unions(lab, pa, pb, strict=True).tolist() == [True, False]
+
+
 def test_a_dim_stretch_of_membrane_keeps_its_two_cells(monkeypatch):
     """Membranes whose brightness falls to 0.2-0.5 x along stretches of a third of a cell
     (26-px cells, SNR 8, illumination -50 %): the weak-boundary merge used to join the two

@@ -180,6 +180,8 @@ def _band_watershed(g: np.ndarray, cores: np.ndarray, mask=None) -> np.ndarray:
 _MERGE_ROUNDS = 3  # rounds of merging weak boundaries (a cell split in three needs two)
 _CONVEX_UNION = 0.9  # a weak boundary merges when the union of its regions is this convex ...
 _CONVEX_SLACK = 0.03  # ... or no less convex (by more than this) than the less convex region
+_FIRM_REL = 4 / 3  # boundaries up to this x the merge threshold merge too when the union ...
+_CONVEX_STRICT = 0.94  # ... is at least this convex (a cell split by noise or a punctum)
 
 
 def _boundary_contrast(lab: np.ndarray, fs: np.ndarray):
@@ -227,13 +229,15 @@ def _solidity(mask: np.ndarray) -> float:
     return len(ys) / max(int(canvas.sum()), 1)
 
 
-def _convex_unions(lab: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+def _convex_unions(lab: np.ndarray, pa: np.ndarray, pb: np.ndarray, *,
+                   strict: bool = False) -> np.ndarray:
     """Whether each pair of regions joins into one convex-looking region.
 
     Two halves of one cell make a convex union; two cells meeting along a membrane
     make a union pinched at the two vertices where that membrane ends. True when the
     union's solidity is >= ``_CONVEX_UNION`` or within ``_CONVEX_SLACK`` of its less
-    convex part's. One small crop per pair: called on the weak boundaries only.
+    convex part's; with ``strict``, when it is >= ``_CONVEX_STRICT``. One small crop per
+    pair: called on the weak boundaries only.
     """
     if len(pa) == 0:
         return np.zeros(0, bool)
@@ -245,10 +249,13 @@ def _convex_unions(lab: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarra
         y0, y1 = min(ba[0].start, bb[0].start), max(ba[0].stop, bb[0].stop)
         x0, x1 = min(ba[1].start, bb[1].start), max(ba[1].stop, bb[1].stop)
         crop = lab[y0:y1, x0:x1]
+        union = _solidity((crop == a) | (crop == b))
+        if strict:
+            ok[i] = union >= _CONVEX_STRICT
+            continue
         for c in (a, b):
             if c not in part:
                 part[c] = _solidity(crop == c)
-        union = _solidity((crop == a) | (crop == b))
         ok[i] = union >= min(_CONVEX_UNION, min(part[a], part[b]) - _CONVEX_SLACK)
     return ok
 
@@ -277,7 +284,10 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
     A boundary is weak when it rises above its two regions by less than ``threshold`` x
     the image's median boundary contrast. With ``shape`` (the default) it is merged only
     when the two regions also make a convex union (:func:`_convex_unions`): a dim stretch
-    of a real membrane between two cells is kept, a noise split of one cell is undone. A
+    of a real membrane between two cells is kept, a noise split of one cell is undone; a
+    boundary up to ``_FIRM_REL`` x as strong is merged when the union is as convex as a
+    cell (solidity >= ``_CONVEX_STRICT``: a cell split by noise or across a bright
+    punctum, which two cells at three-fold vertices never make). A
     region then merges with one partner per round, across its weakest such boundary, for
     up to ``_MERGE_ROUNDS`` rounds, each on the regions the round before left (a cell
     split in three joins in two); afterwards each region below ``min_area`` joins the
@@ -300,8 +310,14 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
                              np.concatenate([pb[weak], dst]))[lab]
     for _ in range(_MERGE_ROUNDS):
         weak = np.flatnonzero(contrast < threshold * typical)
+        weak = weak[_convex_unions(lab, pa[weak], pb[weak])]
+        # a firmer boundary merges only into a union as convex as one cell
+        firm = np.flatnonzero((contrast >= threshold * typical)
+                              & (contrast < _FIRM_REL * threshold * typical))
+        firm = firm[_convex_unions(lab, pa[firm], pb[firm], strict=True)]
+        weak = np.concatenate([weak, firm])
         weak = weak[np.argsort(contrast[weak], kind="stable")]
-        weak = _one_partner_each(pa, pb, weak[_convex_unions(lab, pa[weak], pb[weak])])
+        weak = _one_partner_each(pa, pb, weak)
         if not len(weak):
             break
         lab = _merge_groups(top, pa[weak], pb[weak])[lab]
