@@ -10,6 +10,8 @@ Imports: the ground floor (``segtopo._validate``) and the step modules of
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
 from segtopo._validate import (
@@ -22,7 +24,7 @@ from segtopo._validate import (
 from segtopo.segment._shared import _blur, _relabel_sequential, _to_pixels
 from segtopo.segment.corrections import _apply_corrections, _check_correction
 from segtopo.segment.diameter import estimate_cell_diameter
-from segtopo.segment.slivers import _split_edge_slivers
+from segtopo.segment.slivers import _split_edge_slivers, _split_needed_slivers
 from segtopo.segment.vertices import _resolve_vertices
 from segtopo.segment.watershed import (
     _FINE_REL,
@@ -36,6 +38,7 @@ from segtopo.segment.watershed import (
     _cores,
     _drop_edge_fragments,
     _flatten,
+    _membrane_width,
     _merge_weak,
     _restore_vanished,
     _ridge_map,
@@ -44,6 +47,7 @@ from segtopo.segment.watershed import (
 _SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL on clean images ...
 _SMOOTH_REL_NOISY = 10  # ... and diameter / _SMOOTH_REL_NOISY on noisy ones:
 _CNR_NOISY, _CNR_CLEAN = 6.0, 10.0  # contrast-to-noise ratios of the two ends (linear between)
+_TOTAL_REL = 6.44  # smoothing and membrane width add up to at most diameter / _TOTAL_REL
 
 
 def segment(
@@ -61,7 +65,7 @@ def segment(
     correction=None,
     min_area: float | None = None,
     edge_fragments: float = 0.2,
-    edge_slivers: bool = True,
+    edge_slivers: bool | Literal["interior"] | None = None,
     watershed_line: bool = False,
     resolve_vertices: bool = False,
 ) -> np.ndarray:
@@ -121,11 +125,18 @@ def segment(
         Cells cut by the image edge whose area is below this fraction of the
         median cell area (and which are at least 5 px thick) become background
         0; their neighbours then count as border cells. 0 keeps every fragment.
-    edge_slivers : bool
+    edge_slivers : bool, "interior" or None
         Give their own label to slivers of cells mostly outside the field of view:
         strips 2 px to ``cell_diameter / 4`` deep between a membrane and the image edge
-        (step 6 of the package documentation). Not done with user ``seeds``, nor for
-        cells that a correction mark touches.
+        (step 6 of the package documentation). ``"interior"``: only the slivers that
+        touch an interior cell (one meeting the image edge along at most a third of
+        ``cell_diameter`` px, at a corner), whose
+        neighbour count needs them; a sliver between cut cells changes no count that is
+        kept, shows too little to tell a cell from the blur beyond a membrane, and goes
+        back to its cell (the embryo's annotator draws those as outside). True: every
+        sliver. False: none. None (default): ``"interior"`` here, True in
+        :func:`segment_stack` (the rule its tracking figures were measured with). Not done
+        with user ``seeds``, nor for cells that a correction mark touches.
     watershed_line : bool
         False (default): cells touch directly. True: cells are separated by
         1-pixel membrane lines of label 0.
@@ -192,6 +203,12 @@ def _segment_image(
     h = check_positive(h, name="h", allow_zero=True)
     merge_threshold = check_positive(merge_threshold, name="merge_threshold", allow_zero=True)
     edge_fragments = check_positive(edge_fragments, name="edge_fragments", allow_zero=True)
+    if edge_slivers is None:
+        edge_slivers = "interior"
+    elif not (isinstance(edge_slivers, bool | np.bool_)
+              or (isinstance(edge_slivers, str) and edge_slivers == "interior")):
+        raise InputError(
+            f"edge_slivers must be True, False or 'interior', got {edge_slivers!r}")
     if seeds is not None:
         seeds = check_labels(seeds, name="seeds")
         check_same_shape(image, seeds, name_a="image", name_b="seeds")
@@ -211,7 +228,10 @@ def _segment_image(
     diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
     diameter = float(max(diameter, 3.0))
     if smoothing is None:
-        sigma = max(0.7, diameter / _smoothing_rel(_contrast_to_noise(f, diameter)))
+        sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter))
+        # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
+        room = (diameter / _TOTAL_REL) ** 2 - _membrane_width(f, diameter) ** 2
+        sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing
     if min_area is None:
@@ -230,7 +250,8 @@ def _segment_image(
         edge_fragments=edge_fragments,
         lines=watershed_line,
         vertices=resolve_vertices,
-        slivers=edge_slivers and seeds is None,
+        slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
+        if seeds is None else False,
     )
 
 
@@ -288,7 +309,8 @@ def _segment(
         lab[~mask] = 0
     if slivers:
         keep = None if corr is None else np.unique(lab[corr != 0])
-        lab = _split_edge_slivers(lab, g, diameter, keep)
+        split = _split_needed_slivers if slivers == "interior" else _split_edge_slivers
+        lab = split(lab, g, diameter, keep)
     if vertices:
         lab = _resolve_vertices(lab, g, diameter)
     if edge_fragments > 0:
