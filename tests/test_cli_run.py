@@ -161,3 +161,25 @@ def test_every_example_scene_is_valid():
     for p in scenes:
         scene = pipeline.load_scene(p)
         assert scene.name
+
+
+def test_run_segments_a_movie_as_segment_stack_does(tmp_path, capsys, shared_data):
+    # a scene passes every option of segment() with its defaults: they must not override the
+    # movie rules of segment_stack (no shape test in the merge step, every edge sliver), or
+    # `segtopo run` tracks other labels than the ones the division figures were measured on
+    import numpy as np
+    import tifffile
+
+    from segtopo.segment import segment_stack
+
+    files = sorted((shared_data / "embryo_epidermis" / "image_data").glob("CropStack*.tif"))
+    frames = np.stack([tifffile.imread(f) for f in files[12:16]])
+    movie = tmp_path / "embryo.tif"
+    tifffile.imwrite(movie, frames, photometric="minisblack")
+    out = tmp_path / "out"
+    code = main(["run", os.fspath(movie), "-o", os.fspath(out), "--workers", "1"])
+    assert code == 0, capsys.readouterr().err
+    ran = tifffile.imread(out / "labels.tif")
+    expected = np.stack(list(segment_stack(frames)))
+    assert ran.shape == expected.shape
+    assert np.array_equal(ran, expected)

@@ -59,7 +59,7 @@ def segment(
     smoothing: float | None = None,
     h: float = 0.15,
     merge_threshold: float = 0.3,
-    merge_shape: bool = True,
+    merge_shape: bool | None = None,
     seeds=None,
     mask=None,
     correction=None,
@@ -97,8 +97,9 @@ def segment(
         their interiors by less than this fraction of the median boundary
         contrast of the image (so it adapts to stain and smoothing). 0 disables
         merging.
-    merge_shape : bool
-        True (default): a weak boundary is merged only when its two regions make a
+    merge_shape : bool or None
+        None (default): True for one image, False in :func:`segment_stack` (below).
+        True: a weak boundary is merged only when its two regions make a
         convex union, as the two halves of a cell split by noise do; two cells meeting at
         three-fold vertices make a union pinched where their membrane ends, so a dim
         stretch of membrane keeps its two cells (family benchmark, README). False: every
@@ -203,6 +204,10 @@ def _segment_image(
     h = check_positive(h, name="h", allow_zero=True)
     merge_threshold = check_positive(merge_threshold, name="merge_threshold", allow_zero=True)
     edge_fragments = check_positive(edge_fragments, name="edge_fragments", allow_zero=True)
+    if merge_shape is None:
+        merge_shape = True
+    elif not isinstance(merge_shape, bool | np.bool_):
+        raise InputError(f"merge_shape must be True, False or None, got {merge_shape!r}")
     if edge_slivers is None:
         edge_slivers = "interior"
     elif not (isinstance(edge_slivers, bool | np.bool_)

@@ -191,8 +191,9 @@ def segment_frames(frames: Iterable, *, drift: bool = False, carry_correction: b
     # movies stay as the tracking figures were measured). None is "the default" (a scene
     # passes every option of segment(), its defaults included)
     options["edge_slivers"] = True
-    if kwargs.get("edge_slivers", True) is None:
-        kwargs.pop("edge_slivers")
+    for key in ("merge_shape", "edge_slivers"):
+        if key in kwargs and kwargs[key] is None:
+            kwargs.pop(key)
     for key in kwargs:
         if key not in options:
             raise TypeError(f"segment_stack() got an unexpected keyword argument {key!r}")
