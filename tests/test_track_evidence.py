@@ -7,14 +7,20 @@ from segtopo._validate import InputError
 from segtopo.track.evidence import division_evidence
 
 
-def _movie(mother_area, *, merge_back=False, n_frames=5, split=2):
-    """Ten ordinary cells of 400 px plus a mother (track 1) dividing into 2 and 3 at ``split``."""
+def _movie(mother_area, *, merge_back=False, n_frames=5, split=2, grown_from=None):
+    """Ten ordinary cells of 400 px plus a mother (track 1) dividing into 2 and 3 at ``split``.
+
+    The mother grows over two frames (``grown_from`` the frame before her last; default
+    half-way from 400 px), as a rounding cell does.
+    """
     rows = []
+    before = (400 + mother_area) // 2 if grown_from is None else grown_from
     for t in range(n_frames):
         for k in range(10, 20):
             rows.append((t, k, 400))
         if t < split:
-            rows.append((t, 1, mother_area if t == split - 1 else 400))
+            rows.append((t, 1, mother_area if t == split - 1 else
+                         before if t == split - 2 else 400))
         else:
             half = mother_area // 2
             if merge_back and t > split:
@@ -51,6 +57,30 @@ def test_daughters_that_merge_back_are_flicker_not_a_division():
     assert d["confidence"].iloc[0] < 0.5
     # persistence 1 looks at the division frame only: nothing to merge back into
     assert division_evidence(tracks, divisions, persistence=1)["confirmed"].iloc[0]
+
+
+def test_a_mother_that_doubled_in_one_frame_took_a_neighbour_in():
+    # 400 -> 1200 px in one frame: two cells merged by the segmentation, not a rounding
+    tracks, divisions = _movie(1200, grown_from=400)
+    d = division_evidence(tracks, divisions, evidence="mitotic")
+    assert d["enlargement"].iloc[0] == pytest.approx(3.0) and not d["confirmed"].iloc[0]
+    # growing 1.9 x in the last frame is still a rounding
+    d = division_evidence(*_movie(1200, grown_from=632), evidence="mitotic")
+    assert d["confirmed"].iloc[0]
+
+
+def test_a_daughter_lost_while_her_sister_keeps_her_size_did_not_merge_back():
+    tracks, divisions = _movie(1200)
+    big = (tracks["track_id"] == 2) & (tracks["frame"] >= 2)
+    tracks.loc[big, "area"] = 1000  # uneven daughters: 1000 and 200 px
+    tracks.loc[(tracks["track_id"] == 3), "area"] = 200
+    # the small one vanishes after the division frame (leaves the view, or her track is
+    # lost); the big one alone holds >= 75 % of both, but she did not take the other's area
+    tracks = tracks[~((tracks["track_id"] == 3) & (tracks["frame"] > 2))].copy()
+    d = division_evidence(tracks, divisions)
+    assert not d["merged_back"].iloc[0] and d["confirmed"].iloc[0]
+    tracks.loc[big & (tracks["frame"] > 2), "area"] = 1200  # she took it: merged back
+    assert division_evidence(tracks, divisions)["merged_back"].iloc[0]
 
 
 def test_a_division_into_the_last_frame_is_judged_on_what_the_movie_shows():

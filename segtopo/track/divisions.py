@@ -10,6 +10,12 @@ import numpy as np
 from segtopo import _columns as C
 
 _SLIVER_SISTER_IOU = 0.8  # a daughter seen as an edge sliver needs a sister with a lower IoU
+# a mother at the image edge whose two daughters lie (jointly) this much inside her is judged
+# by the daughters' own part of her: a rounded (mitotic) mother there is cut by the view and
+# her daughters fill only part of her (0.45 against 0.87 inside the view, on the synthetic
+# movies with rounding), so they need cover only half of ``coverage`` of her, and each
+# holds its share of the daughters' part
+_WITHIN = 0.9
 
 
 def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, coverage, inside,
@@ -19,7 +25,9 @@ def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, c
     Candidates are (mother m, new cell b) overlaps where b holds >= ``min_fraction`` of m
     and lies >= ``inside`` in m; the sister a is m's continuation or another new cell,
     a neighbour of b, holding >= ``min_fraction`` of m too; a and b together cover >=
-    ``coverage`` of m. A division must explain the mother better than its plain link:
+    ``coverage`` of m; for m at the image edge with both daughters >= ``_WITHIN`` inside
+    it, half of ``coverage``, and the daughters' shares are of their joint part of m (a
+    rounded mother cut by the view). A division must explain the mother better than its plain link:
     the IoU of m with the union of a and b must exceed the IoU of m with its continuation
     (so a neighbour's continuation with a new cell nibbling at it is no division).
     Candidates are ranked by that union IoU and taken greedily, each cell in one division
@@ -37,7 +45,7 @@ def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, c
     border_cur = np.concatenate([[False], cur.cells[C.IS_BORDER].to_numpy(bool)])
     border_prev = np.concatenate([[False], prev.cells[C.IS_BORDER].to_numpy(bool)])
     fits = ((frac_m >= min_fraction) & (frac_in >= inside)) | (
-        border_prev[ia] & border_cur[ib] & (frac_in >= 0.5)
+        border_prev[ia] & ((border_cur[ib] & (frac_in >= 0.5)) | (frac_in >= _WITHIN))
     )
     sel = is_new[ib] & fits
     if not sel.any():
@@ -67,13 +75,19 @@ def _find_divisions(prev, cur, ia, ib, inter, area_prev, match_prev, new_mask, c
             if not touching(a, b):
                 continue
             cov = frac_m[ka] + frac_m[kb]
-            if cov < coverage:
+            low = min(frac_m[ka], frac_m[kb])  # the smaller daughter's share of the mother
+            joint = inter[ka] + inter[kb]
+            if border_prev[m] and joint >= _WITHIN * (cur.area[a] + cur.area[b]):
+                if cov < 0.5 * coverage:
+                    continue
+                low = max(low, min(inter[ka], inter[kb]) / joint)
+            elif cov < coverage:
                 continue
             if not (border_cur[a] or border_cur[b]) and (
                 min(cur.area[a], cur.area[b]) < balance * max(cur.area[a], cur.area[b])
             ):
                 continue  # daughters in view are of comparable size
-            if min(frac_m[ka], frac_m[kb]) < min_fraction and (
+            if low < min_fraction and (
                 not (border_cur[a] and border_cur[b])
                 or max(inter[ka] / (area_prev[m] + cur.area[a] - inter[ka]),
                        inter[kb] / (area_prev[m] + cur.area[b] - inter[kb])) >= _SLIVER_SISTER_IOU

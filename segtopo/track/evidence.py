@@ -46,6 +46,8 @@ EVIDENCE_COLUMNS = ("enlargement", "merged_back", "confidence", "confirmed")
 EVIDENCE_KINDS = ("auto", "mitotic", "persistence")
 
 MERGE_BACK_SHARE = 0.75  # a lone daughter holding this share of both daughters' area
+GROW_SHARE = 0.5  # ... and grown by at least this share of the daughter that vanished
+MERGED_IN = 2.0  # a mother whose track grew this much in its last frame took a neighbour in
 
 
 def _check(*, persistence, min_enlargement, evidence):
@@ -133,7 +135,12 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
     for k in range(1, int(persistence)):
         a, b = np.nan_to_num(lookup(da, f + k)), np.nan_to_num(lookup(db, f + k))
         inside = f + k <= last
-        merged |= inside & ((a > 0) != (b > 0)) & (np.maximum(a, b) >= MERGE_BACK_SHARE * both0)
+        lone = (a > 0) != (b > 0)
+        # the lone daughter took the other's area: it holds most of both, and grew by at
+        # least half of the one that vanished (a daughter that only leaves the view, or whose
+        # track is lost while its sister rounds up for her own division, did not merge)
+        grew = np.where(a > 0, a - a0, b - b0) >= GROW_SHARE * np.where(a > 0, b0, a0)
+        merged |= inside & lone & (np.maximum(a, b) >= MERGE_BACK_SHARE * both0) & grew
         there_a = (a > 0) | (end_a < f + k)
         there_b = (b > 0) | (end_b < f + k)
         counting &= inside & there_a & there_b
@@ -164,7 +171,11 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
         interior = np.nan_to_num(border, nan=1.0) == 0  # unknown counts as border
         evidence = "mitotic" if (enlarged & interior).any() else "persistence"
     if evidence == "mitotic":
-        confirmed = ~merged & enlarged
+        # a mother whose track at least doubled in its last frame took a neighbour in: two
+        # cells merged by the segmentation, not a cell rounding up (which grows over frames)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            merged_in = np.nan_to_num(m1 / m2, nan=0.0) >= MERGED_IN
+        confirmed = ~merged & enlarged & ~merged_in
     else:
         confirmed = ~merged & (seen >= window)
     out = out.assign(enlargement=enlargement, merged_back=merged,
