@@ -118,3 +118,20 @@ def test_bad_options_are_clear_errors(kw, match):
     tracks, divisions = _movie(1200)
     with pytest.raises(InputError, match=match):
         division_evidence(tracks, divisions, **kw)
+
+
+def test_persistence_rejects_a_mother_shaped_like_two_cells_that_grew_in_one_frame():
+    import numpy as np
+
+    tracks, divisions = _movie(600, grown_from=400)  # 400 -> 600 px: grown 1.5 x
+    disc = 2 * np.sqrt(np.pi * tracks["area"])  # the perimeter of a disc of that area
+    tracks = tracks.assign(perimeter=disc)
+    assert division_evidence(tracks, divisions, evidence="persistence")["confirmed"].iloc[0]
+    # two discs side by side: circularity 4 pi A / P^2 = 0.5
+    last = (tracks["track_id"] == 1) & (tracks["frame"] == 1)
+    tracks.loc[last, "perimeter"] = disc[last] * np.sqrt(2)
+    assert not division_evidence(tracks, divisions, evidence="persistence")["confirmed"].iloc[0]
+    # the same shape without the growth is kept (a cell of that shape that divided)
+    steady = tracks.copy()
+    steady.loc[(steady["track_id"] == 1) & (steady["frame"] == 0), "area"] = 600
+    assert division_evidence(steady, divisions, evidence="persistence")["confirmed"].iloc[0]

@@ -12,17 +12,20 @@ the movie shows of it:
   wing disc to about 6 x the median); two ordinary neighbours merged by the segmentation
   for a frame are about 2 x, a piece cut off a cell about 1 x.
 * ``merged_back``: within ``persistence`` frames of the division one daughter vanishes and
-  the other takes (>= 75 % of) the area both had: the split was a membrane seen for a
-  frame, not a division.
+  the other takes (>= 75 % of) the area both had, having grown by at least half of the
+  vanished one: the split was a membrane seen for a frame, not a division.
 * ``confidence`` (0..1): the two above and whether the new junction between the daughters
   lengthens in the next frame, as it does after a cytokinesis (weights 2 : 2 : 1),
   halved when the daughters merge back.
 * ``confirmed``: the division counts (sigma_n, the CTC lineage): not merged back, and with
   ``evidence="mitotic"`` (the default) an enlarged mother (``enlargement >=
-  min_enlargement``); with ``evidence="persistence"`` both daughters seen in the
-  ``persistence`` frames from the division on (as far as the movie goes; a daughter that
-  divides in turn or leaves the view at the image edge counts as seen) instead, for movies
-  whose cells do not round up (such as the synthetic ones). With ``evidence="auto"`` (the
+  min_enlargement``) that did not double in her last frame (a track that doubles at
+  once took a neighbour in: two cells merged); with ``evidence="persistence"`` both
+  daughters seen in the ``persistence`` frames from the division on (as far as the movie
+  goes; a daughter that divides in turn or leaves the view at the image edge counts as
+  seen) and a mother not shaped like two merged cells (circularity < 0.65 and grown >= 1.3 x
+  in her last frame) instead, for movies whose cells do not round up (such as the
+  synthetic ones). With ``evidence="auto"`` (the
   default) the movie decides: mitotic evidence when at least one interior mother of the
   movie is enlarged (the images show rounding), persistence when none is (a movie whose
   cells never round up would otherwise confirm no division at all).
@@ -47,6 +50,7 @@ EVIDENCE_KINDS = ("auto", "mitotic", "persistence")
 
 MERGE_BACK_SHARE = 0.75  # a lone daughter holding this share of both daughters' area
 GROW_SHARE = 0.5  # ... and grown by at least this share of the daughter that vanished
+TWO_CELLS = (0.65, 1.3)  # a mother this little round, grown this much in her last frame
 MERGED_IN = 2.0  # a mother whose track grew this much in its last frame took a neighbour in
 
 
@@ -177,11 +181,29 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
             merged_in = np.nan_to_num(m1 / m2, nan=0.0) >= MERGED_IN
         confirmed = ~merged & enlarged & ~merged_in
     else:
-        confirmed = ~merged & (seen >= window)
+        confirmed = ~merged & (seen >= window) & ~_two_cells(tracks, mother, f, m1, m2)
     out = out.assign(enlargement=enlargement, merged_back=merged,
                      confidence=np.round(confidence, 4), confirmed=confirmed)
     out.attrs["evidence"] = evidence
     return out
+
+
+def _two_cells(tracks, mother, f, m1, m2) -> np.ndarray:
+    """Mothers that look like two cells merged: not round, and grown in their last frame.
+
+    Circularity ``4 pi A / P^2`` of the mother in frame f - 1 below ``TWO_CELLS[0]`` (two
+    cells side by side are about 0.6-0.7, a single cell 0.8-0.9) and her area grown >=
+    ``TWO_CELLS[1]`` x since f - 2 (a neighbour taken in); a cell rounding up for its
+    division is round. Needs the ``perimeter`` column (else no mother is judged so).
+    """
+    if C.PERIMETER not in tracks.columns:
+        return np.zeros(len(f), bool)
+    perimeter = _at(_by_cell(tracks, C.PERIMETER), mother, f - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        circ = 4 * np.pi * m1 / perimeter**2
+        grown = m1 / m2
+    return (np.nan_to_num(circ, nan=1.0) < TWO_CELLS[0]) & (np.nan_to_num(grown, nan=0.0)
+                                                            >= TWO_CELLS[1])
 
 
 def _by_cell(tracks: pd.DataFrame, column: str) -> pd.Series:
