@@ -78,7 +78,8 @@ def track(
         Continue tracks that miss one frame.
     division_coverage : float
         Fraction of the mother's area (the part in view at t+1) the two daughters must
-        cover together.
+        cover together (half of it for a mother at the image edge whose daughters lie
+        >= 0.9 inside her: a rounded mother cut by the view).
     division_iou : float
         Smallest IoU of the mother with the union of the daughters (3/4 of it for mothers
         on the border of the image or tissue).
@@ -100,7 +101,8 @@ def track(
         daughters do not merge back; ``"persistence"``, daughters both seen for
         ``division_persistence`` frames without merging back, for movies whose cells do not
         round up (such as the synthetic ones); ``"auto"`` (the default), mitotic when some
-        interior mother of the movie is enlarged, else persistence.
+        interior mother of the movie is enlarged, else persistence. Both reject mothers
+        that look like two merged cells (see :mod:`segtopo.track.evidence`).
     division_persistence : int
         Frames from a division on (its first frame included) in which the daughters must
         not merge back.
