@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, stats
 
 from segtopo import _columns as C
 from segtopo._validate import InputError
@@ -67,6 +66,8 @@ def wilson_interval(successes, trials, *, confidence: float = 0.95):
     -------
     low, high : ndarray of float
     """
+    from scipy import stats  # here, not at import: 1 s that planning a run need not pay
+
     k = np.asarray(successes, dtype=float)
     n = np.asarray(trials, dtype=float)
     z = stats.norm.ppf(0.5 + confidence / 2)
@@ -84,6 +85,8 @@ def wilson_interval(successes, trials, *, confidence: float = 0.95):
 
 def poisson_interval(events, exposure, *, confidence: float = 0.95):
     """Exact (Garwood) interval of a Poisson rate ``events / exposure`` (NaN where exposure = 0)."""
+    from scipy import stats
+
     k = np.asarray(events, dtype=float)
     e = np.asarray(exposure, dtype=float)
     alpha = 1 - confidence
@@ -533,6 +536,8 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
     >>> print(fit["message"])
     too few divisions to fit lambda: 1 division in 1 polygon class; the fit needs >= 15 divisions in >= 3 classes (min_divisions, min_classes)
     """
+    from scipy import optimize, stats
+
     _require(sigma, [C.N_NEIGHBORS, C.CELLS, C.DIVISIONS], name="sigma table")
     for name, v, least in (("min_divisions", min_divisions, 1), ("min_classes", min_classes, 2)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:

@@ -227,3 +227,23 @@ def test_figures_drawn_on_the_workers_are_the_serial_bytes(movie, serial, tmp_pa
     for p in ((pool.submit, 4), (pool.submit, 6), None):  # 2 and 3 parts of the pictures
         assert _run_figures(stack, folder, {}, pool=p) == ["overlay.png", "timelapse.gif"]
         assert {n: (folder / n).read_bytes() for n in expected} == expected
+
+
+def test_planning_one_movie_leaves_scipy_stats_to_the_work(movie):
+    """Planning imports no scipy.stats (1 s, serial before the workers get frames); a
+    frame-parallel run imports it beside the work (batch._TAIL_IMPORTS)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from segtopo import pipeline; "
+            f"pipeline.plan_batch(pipeline.load_scene({str(movie)!r})); "
+            "print('scipy.stats' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.strip() == "False"
+    from segtopo.pipeline import batch
+
+    assert "scipy.stats" in batch._TAIL_IMPORTS
+    with batch._importing_beside(["scipy.stats", "no_such_module_segtopo"]):
+        pass
+    assert "scipy.stats" in sys.modules

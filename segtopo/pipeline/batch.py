@@ -9,6 +9,7 @@ import contextlib
 import dataclasses
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -165,6 +166,36 @@ which the workers never use), so the fork server is ready before the main proces
 planned the run."""
 
 
+_TAIL_IMPORTS = ("scipy.stats", "scipy.optimize")
+"""What the main process imports only for a stack's last tables (sigma_n's intervals and
+fit, once the last frame is tracked: :mod:`segtopo.stats` imports them there, not when
+planning). In a frame-parallel run they are imported beside the work
+(:func:`_importing_beside`), while the main process mostly waits for the workers, instead of
+after the last frame, when nothing else runs."""
+
+
+@contextlib.contextmanager
+def _importing_beside(modules):
+    """Import ``modules`` in a thread of this process while the body runs (missing: skipped).
+
+    The import lock makes a later ``import`` of one of them wait for this one, never run it
+    twice. The thread is joined on the way out.
+    """
+    import importlib
+
+    def load():
+        for name in modules:
+            with contextlib.suppress(ImportError):
+                importlib.import_module(name)
+
+    th = threading.Thread(target=load, name="segtopo-imports", daemon=True)
+    th.start()
+    try:
+        yield
+    finally:
+        th.join()
+
+
 def _worker_context(frames: bool = False):
     """The fork-server context of the workers (``frames``: a frame-parallel run's preload).
 
@@ -232,9 +263,9 @@ def _execute(jobs: list[dict], *, workers: int, scheduler: str | None,
                 def submit(fn, task):
                     return client.submit(fn, task, pure=False)
 
-                for job in jobs:
-                    # on a cluster, larger windows (fewer tasks to schedule)
-                    on_result(_run_stack(job, pool=(submit, IN_FLIGHT * n, True)))
+                with _importing_beside(_TAIL_IMPORTS):
+                    for job in jobs:
+                        on_result(_run_stack(job, pool=(submit, IN_FLIGHT * n, True)))
                 return (f"dask.distributed scheduler {scheduler} (the frames of the stack over "
                         f"{n} workers)")
             futures = client.map(_run_stack, jobs, pure=False)
@@ -260,7 +291,7 @@ def _execute(jobs: list[dict], *, workers: int, scheduler: str | None,
     if parallel_frames:
         # fewer stacks than workers (one long movie): each stack in turn, its frames
         # spread over the workers, the sequential parts here (segtopo.pipeline.frames)
-        with _main_module_hidden(), ProcessPoolExecutor(
+        with _importing_beside(_TAIL_IMPORTS), _main_module_hidden(), ProcessPoolExecutor(
                 max_workers=workers, mp_context=ctx, initializer=_worker_init,
                 initargs=(os.getpid(), lock)) as ex:
             for job in jobs:
