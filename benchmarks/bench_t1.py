@@ -65,7 +65,26 @@ CONDITIONS = ("true labels", "segmented", "segmented, flicker", "true labels, ro
               "segmented, rounding + flicker")
 SETTINGS = [("every contact change (naive)", None), *(
     (f"persistence {k}, blink {b}", {"persistence": k, "blink": b})
-    for k, b in ((1, 0), (2, 0), (3, 0), (1, 3), (2, 2), (2, 3), (2, 4), (3, 3)))]
+    for k, b in ((1, 0), (2, 0), (3, 0), (1, 3), (2, 2), (2, 3), (2, 4), (3, 3))), *(
+    (f"persistence {k}, blink {b}, vertex", {"persistence": k, "blink": b, "vertex": True})
+    for k, b in ((2, 0), (2, 2), (2, 3), (3, 3)))]
+
+
+def vertex_table(labels, tracks: pd.DataFrame) -> pd.DataFrame:
+    """``topology.vertex_pairs`` of every frame of ``labels``, in the track ids of ``tracks``."""
+    from segtopo.topology import vertex_pairs
+
+    rows = []
+    for t, lab in enumerate(labels):
+        v = vertex_pairs(lab)
+        cells = tracks[tracks["frame"] == t].set_index("label")["track_id"]
+        a = cells.reindex(v["label_a"]).to_numpy()
+        b = cells.reindex(v["label_b"]).to_numpy()
+        ok = ~(np.isnan(a) | np.isnan(b)) if a.dtype.kind == "f" else np.ones(a.size, bool)
+        a, b = a[ok].astype(np.int64), b[ok].astype(np.int64)
+        rows.append(pd.DataFrame({"frame": t, "track_a": np.minimum(a, b),
+                                  "track_b": np.maximum(a, b)}))
+    return pd.concat(rows, ignore_index=True)
 
 
 def _lengths(nb: pd.Series, frames, a, b) -> np.ndarray:
@@ -303,7 +322,10 @@ def main(seeds=range(6), default_only=False):
             changes = true_changes(movie)
             truth = changes[changes["long"] & _in_view_span(changes, movie)]
             any_keys, long_keys = _window_keys(changes), _window_keys(changes[changes["long"]])
+            vert = vertex_table(labels, res.tracks)
             for name, kw in settings:
+                if kw is not None and kw.get("vertex"):
+                    kw = {**{k: v for k, v in kw.items() if k != "vertex"}, "vertices": vert}
                 ev = (naive_t1(res.tracks, res.pairs) if kw is None
                       else find_t1(res.tracks, res.pairs, **kw))
                 ev = _to_truth(ev, cells)
@@ -347,11 +369,15 @@ def main(seeds=range(6), default_only=False):
 _TIME = """
 import sys, time, pandas as pd
 from segtopo.track import find_t1
-tracks, pairs = pd.read_pickle(sys.argv[1])
+import inspect
+tables = pd.read_pickle(sys.argv[1])
+tracks, pairs = tables[:2]
+kw = ({"vertices": tables[2]} if len(tables) > 2
+      and "vertices" in inspect.signature(find_t1).parameters else {})
 best = float("inf")
 for _ in range(5):
     t0 = time.perf_counter()
-    n = len(find_t1(tracks, pairs))
+    n = len(find_t1(tracks, pairs, **kw))
     best = min(best, time.perf_counter() - t0)
 print(best, n)
 """
@@ -365,8 +391,8 @@ def speed(tables: str, against: str) -> None:
     if not Path(tables).is_file():
         movie = synthetic.proliferating_timelapse((600, 720), n_frames=30, seed=0, render=False)
         res = track(movie.labels)
-        pd.to_pickle((res.tracks, res.pairs), tables)
-    tracks, pairs = pd.read_pickle(tables)
+        pd.to_pickle((res.tracks, res.pairs, res.vertices), tables)
+    tracks, pairs = pd.read_pickle(tables)[:2]
     here = str(Path(__file__).resolve().parent.parent)
     times = {"this checkout": [], against: []}
     for _ in range(3):

@@ -179,7 +179,7 @@ def main(argv=None):
     import tifffile
 
     from segtopo._atomic import write_csv
-    from segtopo.topology import neighbor_pairs
+    from segtopo.topology import neighbor_pairs, vertex_pairs
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--from", dest="src", help="a segtopo run folder of the embryo movie")
@@ -204,21 +204,27 @@ def main(argv=None):
     elif args.tables and Path(args.tables).is_file():
         from segtopo.track import find_t1
 
-        tracks, pairs = pd.read_pickle(args.tables)
-        t1, labels = find_t1(tracks, pairs), None
+        tables = pd.read_pickle(args.tables)
+        tracks, pairs = tables[:2]
+        vertices = tables[2] if len(tables) > 2 else None
+        t1, labels = find_t1(tracks, pairs, vertices=vertices), None
     else:
         res = _run(raw)
-        tracks, t1, pairs = res.tracks, res.t1, res.pairs
+        tracks, t1, pairs, vertices = res.tracks, res.t1, res.pairs, res.vertices
         labels = None
         if args.tables:
-            pd.to_pickle((tracks, pairs), args.tables)
+            pd.to_pickle((tracks, pairs, vertices), args.tables)
     if labels is not None:
-        parts = []
+        parts, vparts = [], []
         for t, lab in enumerate(labels):
             pr = neighbor_pairs(lab)
             parts.append(pd.DataFrame({"frame": t, "track_a": pr["label_a"],
-                                       "track_b": pr["label_b"]}))
+                                       "track_b": pr["label_b"], "contact": pr["contact"]}))
+            vp = vertex_pairs(lab)
+            vparts.append(pd.DataFrame({"frame": t, "track_a": vp["label_a"],
+                                        "track_b": vp["label_b"]}))
         pairs = pd.concat(parts, ignore_index=True)
+        vertices = pd.concat(vparts, ignore_index=True)
     default = calls_from(t1, tracks)
     naive = calls_from(naive_t1(tracks, pairs), tracks)
     if args.crops:
@@ -256,6 +262,8 @@ def main(argv=None):
         from segtopo.track import find_t1
 
         for name, kw in SETTINGS:
+            if kw is not None and kw.get("vertex"):
+                kw = {**{k: v for k, v in kw.items() if k != "vertex"}, "vertices": vertices}
             ev = naive_t1(tracks, pairs) if kw is None else find_t1(tracks, pairs, **kw)
             c = calls_from(ev, tracks)
             s = score(c[~c["border"]], judged)

@@ -32,6 +32,7 @@ from segtopo._validate import InputError, check_labels, check_positive, check_sa
 
 __all__ = [
     "neighbor_pairs",
+    "vertex_pairs",
     "cell_table",
     "cell_table_stack",
     "neighbor_graph",
@@ -247,6 +248,83 @@ def neighbor_pairs(labels, *, background: int = 0, min_contact: int = 1) -> pd.D
         {C.LABEL_A: lo.astype(dtype), C.LABEL_B: hi.astype(dtype),
          C.CONTACT: counts.astype(np.int64)}
     )
+
+
+_RING = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+
+
+def vertex_pairs(labels, *, background: int = 0, pairs: pd.DataFrame | None = None
+                 ) -> pd.DataFrame:
+    """Pairs of cells that meet at a membrane pixel without being in contact.
+
+    Two cells both 8-adjacent to one membrane pixel (label 0) with no pixel contact
+    (:func:`neighbor_pairs`) touch only through that pixel, diagonally: four cells at one
+    vertex (the middle of a T1 exchange), or an edge under a pixel or two that the 1-px
+    membrane of a label image hides. Labels without a membrane have no such pairs.
+
+    Parameters
+    ----------
+    labels : (M, N) ndarray of int
+        As :func:`neighbor_pairs`.
+    background : int
+        Label of the region outside the tissue (besides 0); it forms no pairs.
+    pairs : DataFrame, optional
+        :func:`neighbor_pairs` of the same labels with ``min_contact=1`` (computed when
+        absent).
+
+    Returns
+    -------
+    pairs : DataFrame
+        ``label_a`` < ``label_b`` (values of ``labels``), sorted.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> lab = np.array([[1, 1, 0, 2, 2],
+    ...                 [1, 1, 0, 2, 2],
+    ...                 [0, 0, 0, 0, 0],
+    ...                 [3, 3, 0, 4, 4]])
+    >>> vertex_pairs(lab)
+       label_a  label_b
+    0        1        4
+    1        2        3
+    """
+    labels, background = _prepare(labels, background)
+    if pairs is None:
+        pairs = neighbor_pairs(labels, background=background)
+    h, w = labels.shape
+    lo = hi = np.zeros(0, np.int64)
+    if h > 2 and w > 2:
+        lab = labels.astype(np.int64, copy=False)
+        at = np.flatnonzero(lab[1:-1, 1:-1].ravel() == 0)
+        y, x = at // (w - 2) + 1, at % (w - 2) + 1
+        ring = np.stack([lab[y + dy, x + dx] for dy, dx in _RING], axis=1)
+        # cells on opposite sides of the pixel are in contact across it (_contacts)
+        across = (((ring[:, 3] != ring[:, 4]) & (ring[:, 3] > 0) & (ring[:, 4] > 0))
+                  | ((ring[:, 1] != ring[:, 6]) & (ring[:, 1] > 0) & (ring[:, 6] > 0)))
+        ring = np.sort(ring, axis=1)
+        if background > 0:
+            ring[ring == background] = 0
+        new = (ring > 0) & np.concatenate([np.ones((len(ring), 1), bool),
+                                           ring[:, 1:] != ring[:, :-1]], axis=1)
+        distinct = new.sum(1)
+        top = int(lab.max(initial=0)) + 1
+        # two cells around the pixel (most membrane pixels): the one pair, in one go
+        two = ring[(distinct == 2) & ~across]  # with cells across, the two are that pair
+        codes = [np.where(two > 0, two, top).min(1) * top + two[:, -1]]
+        ring = ring[distinct >= 3]  # a vertex: every pair of its cells
+        codes += [ring[:, i] * top + ring[:, j]
+                  for i, j in itertools.combinations(range(ring.shape[1]), 2)]
+        codes = np.concatenate(codes)
+        codes = np.unique(codes[(codes // top > 0) & (codes // top != codes % top)])
+        known = np.sort(pairs[C.LABEL_A].to_numpy(np.int64) * top
+                        + pairs[C.LABEL_B].to_numpy(np.int64))
+        pos = np.minimum(np.searchsorted(known, codes), max(known.size - 1, 0))
+        codes = codes[known[pos] != codes] if known.size else codes
+        lo, hi = codes // top, codes % top
+    both = np.stack([lo, hi], axis=1)
+    dtype = labels.dtype if np.issubdtype(labels.dtype, np.integer) else np.int64
+    return pd.DataFrame({C.LABEL_A: both[:, 0].astype(dtype), C.LABEL_B: both[:, 1].astype(dtype)})
 
 
 def border_labels(

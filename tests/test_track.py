@@ -530,3 +530,33 @@ def test_wing_disc_visible_division_is_found(wing_disc):
     d0 = track(segment_stack(img, temporal=False)).divisions
     assert not (d0["frame"].between(7, 9) & (np.hypot(d0["y"] - 56, d0["x"] - 120) < 25)).any()
     assert len(d) - len(near) <= len(d0)  # and no false division is added
+
+
+def _quartet(rl, rr, n=40):
+    """Four cells around a short vertical edge at column n // 2: the left cells meet at row
+    rl, the right ones at row rr (rl < rr: top-right and bottom-left share rr - rl - 1 px;
+    rl == rr: the four meet at a membrane cross; rl > rr: top-left and bottom-right)."""
+    y, x = np.mgrid[:n, :n]
+    c = n // 2
+    r = np.where(x < c, rl, rr)
+    lab = np.where(x < c, np.where(y < r, 1, 3), np.where(y < r, 2, 4)).astype(np.uint16)
+    lab[(y == r) | ((x == c) & (y >= min(rl, rr)) & (y <= max(rl, rr)))] = 0
+    return lab
+
+
+def test_t1_an_edge_at_a_four_cell_vertex_for_longer_than_blink_is_no_change():
+    from segtopo.topology import vertex_pairs
+
+    edge, cross = _quartet(18, 22), _quartet(20, 20)
+    assert vertex_pairs(cross).to_dict("list") == {"label_a": [1, 2], "label_b": [4, 3]}
+    assert len(vertex_pairs(edge)) == 0
+    # top-right and bottom-left share 3 px, then only a vertex for 5 frames, then the edge
+    res = track(np.stack([edge] * 3 + [cross] * 5 + [edge] * 4))
+    assert len(res.t1) == 0
+    assert len(res.vertices) == 10  # 2 pairs in each of the 5 frames of the cross
+    # without the vertex relation the vertex reads as a loss and a regain 5 frames apart
+    assert len(find_t1(res.tracks, res.pairs)) == 2
+    # an exchange through the same vertex is still one, dated at its middle
+    res = track(np.stack([edge] * 4 + [cross] * 2 + [_quartet(22, 18)] * 6))
+    assert res.t1[["frame", "kind"]].to_dict("records") == [
+        {"frame": 5, "kind": "gained"}, {"frame": 5, "kind": "lost"}]

@@ -97,9 +97,9 @@ class _Frame:
     """What is kept of one frame: compact labels, areas, track ids, cell table."""
 
     __slots__ = ("t", "compact", "n", "labels", "area", "track", "ctc", "cells", "pair_set",
-                 "membrane", "lost")
+                 "membrane", "lost", "vertex_set")
 
-    def __init__(self, t, compact, labels, area, cells, pair_set, membrane):
+    def __init__(self, t, compact, labels, area, cells, pair_set, membrane, vertex_set=None):
         self.t = t
         self.compact = compact
         self.n = labels.size
@@ -111,6 +111,7 @@ class _Frame:
         self.pair_set = pair_set
         self.membrane = membrane
         self.lost = np.zeros(0, np.int64)
+        self.vertex_set = vertex_set  # (a, b) compact cells meeting at a four-cell vertex
 
 
 def _as_frames(label_frames):

@@ -64,6 +64,10 @@ class TrackingResult(NamedTuple):
         the image centre (pixels, array order; from the affine fit when there was one, else
         from phase correlation), ``links``, ``new``, ``ended``, ``gaps_closed``,
         ``divisions``: counts per frame interval.
+    vertices : DataFrame or None
+        Pairs that meet at a four-cell vertex without contact, per frame, in track ids
+        (``frame``, ``track_a`` < ``track_b``; :func:`segtopo.topology.vertex_pairs`):
+        undecided states for :func:`segtopo.track.find_t1`.
     """
 
     tracks: pd.DataFrame
@@ -71,3 +75,4 @@ class TrackingResult(NamedTuple):
     t1: pd.DataFrame
     pairs: pd.DataFrame
     drift: pd.DataFrame
+    vertices: pd.DataFrame | None = None

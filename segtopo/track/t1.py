@@ -42,7 +42,8 @@ def _check_min_edge(min_edge) -> int:
 
 
 def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
-            blink: int = BLINK, min_edge: int = MIN_EDGE) -> pd.DataFrame:
+            blink: int = BLINK, min_edge: int = MIN_EDGE,
+            vertices: pd.DataFrame | None = None) -> pd.DataFrame:
     """Neighbour changes (T1 transitions) between tracked cells that do not divide.
 
     Parameters
@@ -70,6 +71,15 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         ``min_edge`` px of contact on and none at 0; a shorter contact keeps the last state,
         and a gain is dated from the first frame of the contact that grew into the edge.
         1 (the default, chosen by ``benchmarks/bench_t1.py``) = every contact is an edge.
+    vertices : DataFrame, optional
+        Pairs that meet at a four-cell vertex without contact, per frame, in track ids:
+        ``frame``, ``track_a``, ``track_b`` (as :func:`segtopo.topology.vertex_pairs`).
+        Such a pair is undecided, like a contact under ``min_edge``: it keeps its last
+        state, so a loss counts once the cells have left the vertex (dated from the first
+        frame at the vertex) and a gain once they share an edge. A daughter's pair that
+        starts at a vertex takes her mother's state with the other cell in the frame before
+        the birth. :func:`segtopo.track.track` passes them (``TrackingResult.vertices``);
+        ``benchmarks/bench_t1.py`` measured them on label images with a 1-px membrane.
 
     Returns
     -------
@@ -133,12 +143,25 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     # contacts, with daughters mapped onto their mother (the longest contact of the forms)
     ma = np.where((rep[lo] > 0) & (pf <= mother_last[lo] + carry), rep[lo], lo)
     mb = np.where((rep[hi] > 0) & (pf <= mother_last[hi] + carry), rep[hi], hi)
-    st_frames, st_codes, st_contact = [pf], [lo * top + hi], [pc]
-    for x, y in ((ma, hi), (lo, mb), (ma, mb)):
-        ok = x != y
-        st_frames.append(pf[ok])
-        st_codes.append(np.minimum(x, y)[ok] * top + np.maximum(x, y)[ok])
-        st_contact.append(pc[ok])
+    st_frames, st_codes, st_contact = [], [], []
+    sources = [(pf, lo, hi, ma, mb, pc)]
+    if vertices is not None and len(vertices):
+        # meeting at a vertex: contact -1, undecided (a real contact of the same pair wins)
+        vf = vertices[C.FRAME].to_numpy(np.int64)
+        va = vertices["track_a"].to_numpy(np.int64)
+        vb = vertices["track_b"].to_numpy(np.int64)
+        inside = (np.maximum(va, vb) < top) & (np.minimum(va, vb) > 0)
+        vf, va, vb = vf[inside], va[inside], vb[inside]
+        vlo, vhi = np.minimum(va, vb), np.maximum(va, vb)
+        vma = np.where((rep[vlo] > 0) & (vf <= mother_last[vlo] + carry), rep[vlo], vlo)
+        vmb = np.where((rep[vhi] > 0) & (vf <= mother_last[vhi] + carry), rep[vhi], vhi)
+        sources.append((vf, vlo, vhi, vma, vmb, np.full(vf.size, -1, np.int64)))
+    for sf, slo, shi, sma, smb, sc in sources:
+        for x, y in ((slo, shi), (sma, shi), (slo, smb), (sma, smb)):
+            ok = x != y
+            st_frames.append(sf[ok])
+            st_codes.append(np.minimum(x, y)[ok] * top + np.maximum(x, y)[ok])
+            st_contact.append(sc[ok])
     skey = np.concatenate(st_frames) * (top * top) + np.concatenate(st_codes)
     scon = np.concatenate(st_contact)
     order = np.lexsort((-scon, skey))
@@ -150,7 +173,8 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     # the series of each pair is independent of the others': walked in blocks of pairs, so
     # its temporaries stay bounded as the movie grows (in one go they were 17 x the pairs)
     presence = _presence(pres, top)
-    blocks = [_pair_events(ever[b:b + _PAIR_BLOCK], presence, skey, scon, top, k, L)
+    blocks = [_pair_events(ever[b:b + _PAIR_BLOCK], presence, skey, scon, top, k, L,
+                           (rep, mother_last))
               for b in range(0, ever.size, _PAIR_BLOCK)]
     blocks = [b for b in blocks if b is not None]
     if not blocks:
@@ -174,7 +198,7 @@ def _presence(pres: pd.DataFrame, top: int):
     return track, frame, native, key[order], native[order]
 
 
-def _pair_events(ever, presence, skey, scon, top, k, L):
+def _pair_events(ever, presence, skey, scon, top, k, L, lineage):
     """The confirmed changes of the pairs ``ever`` (sorted codes ``a * top + b``), or None."""
     p_track, p_frame, p_native, p_key, p_key_native = presence
     # series: every pair at every frame where both cells are present, by (code, frame)
@@ -198,6 +222,22 @@ def _pair_events(ever, presence, skey, scon, top, k, L):
     first_of_pair[1:] = code[1:] != code[:-1]
     # hysteresis: an edge (contact >= L) or none (0); a short contact keeps the last state
     definite = np.where(contact >= L, 1, np.where(contact == 0, -1, 0))
+    # a daughter's pair that starts undecided (at a vertex) takes her mother's state with
+    # the other cell in the frame before the birth: a vertex there is an edge only if the
+    # mother had one
+    rep, mother_last = lineage
+    ca, cb = code // top, code % top
+    start = np.flatnonzero(first_of_pair & (definite == 0))
+    if start.size:
+        sa, sb, sf = ca[start], cb[start], frame[start]
+        born_a = (rep[sa] > 0) & (sf == mother_last[sa] + 1)
+        born_b = (rep[sb] > 0) & (sf == mother_last[sb] + 1)
+        ma, mb = np.where(born_a, rep[sa], sa), np.where(born_b, rep[sb], sb)
+        ok = (born_a | born_b) & (ma != mb)
+        mkey = (sf - 1) * (top * top) + np.minimum(ma, mb) * top + np.maximum(ma, mb)
+        pos = np.minimum(np.searchsorted(skey, mkey), max(skey.size - 1, 0))
+        mc = np.where(skey[pos] == mkey, scon[pos], 0)
+        definite[start[ok]] = np.where(mc >= L, 1, np.where(mc == 0, -1, 0))[ok]
     idx = np.where(definite != 0, np.arange(n), -1)
     pair_start = np.maximum.accumulate(np.where(first_of_pair, np.arange(n), 0))
     last_def = np.maximum.accumulate(idx)
@@ -211,8 +251,17 @@ def _pair_events(ever, presence, skey, scon, top, k, L):
     stretch = np.where(~touching | first_of_pair, np.arange(n), 0)
     stretch_start = np.maximum.accumulate(stretch)
     stretch_start = np.where(touching[stretch_start], stretch_start, stretch_start + 1)
+    # and a loss from the first frame of the vertex contact the edge shrank into
+    at_vertex = contact < 0
+    vstretch = np.where(~at_vertex | first_of_pair, np.arange(n), 0)
+    vstart = np.maximum.accumulate(vstretch)
+    vstart = np.where(at_vertex[vstart], vstart, vstart + 1)
+    before = np.maximum(starts - 1, 0)
+    loss_date = np.where(first_of_pair[starts], starts,
+                         np.maximum(np.minimum(vstart[before], starts), pair_start[starts]))
     run_state = held[starts]
-    date = np.where(run_state > 0, np.maximum(stretch_start[starts], pair_start[starts]), starts)
+    date = np.where(run_state > 0, np.maximum(stretch_start[starts], pair_start[starts]),
+                    loss_date)
     date = np.where(first_of_pair[starts], starts, np.minimum(date, starts))
     ends = np.append(starts[1:], n)
     length = ends - date

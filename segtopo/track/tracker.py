@@ -19,7 +19,7 @@ import pandas as pd
 from segtopo import _columns as C
 from segtopo._drift import _compact_labels, _global_shift, _overlaps, _phase_map
 from segtopo._validate import InputError, check_labels, check_positive
-from segtopo.topology import cell_table, neighbor_pairs
+from segtopo.topology import cell_table, neighbor_pairs, vertex_pairs
 from segtopo.track.divisions import _find_divisions
 from segtopo.track.evidence import EVIDENCE_COLUMNS, division_evidence
 from segtopo.track.evidence import _check as _check_evidence
@@ -190,9 +190,12 @@ def _measure(t, lab, *, background, min_contact, pixel_size, drift) -> _Frame:
     pp = pairs[pairs[C.CONTACT] >= min_contact]
     pa = np.searchsorted(labels, pp[C.LABEL_A].to_numpy()) + 1
     pb = np.searchsorted(labels, pp[C.LABEL_B].to_numpy()) + 1
+    vp = vertex_pairs(lab, background=background, pairs=pairs)
+    vertex_set = (np.searchsorted(labels, vp[C.LABEL_A].to_numpy()) + 1,
+                  np.searchsorted(labels, vp[C.LABEL_B].to_numpy()) + 1)
     return _Frame(t, compact, labels, area, cells,
                   (pa, pb, pp[C.CONTACT].to_numpy().astype(np.int64)),
-                  _phase_map(compact) if drift else None)
+                  _phase_map(compact) if drift else None, vertex_set)
 
 
 def _check_track_options(*, frame_ids, background, min_contact, min_iou, division_coverage,
@@ -243,6 +246,7 @@ class _Tracker:
         self.parent: list[int] = [0]  # parent[track_id]
         self.next_id = 1
         self.rows_cells, self.rows_pairs, self.rows_div, self.rows_drift = [], [], [], []
+        self.rows_vertices = []
         self.shape = None
         self.prev2: _Frame | None = None
         self.prev: _Frame | None = None
@@ -266,6 +270,11 @@ class _Tracker:
         self.rows_pairs.append(pd.DataFrame({
             C.FRAME: np.full(ta.size, fr.t, np.int64), "track_a": np.minimum(ta, tb),
             "track_b": np.maximum(ta, tb), C.CONTACT: pc}))
+        va, vb = fr.vertex_set
+        ta, tb = fr.track[va], fr.track[vb]
+        self.rows_vertices.append(pd.DataFrame({
+            C.FRAME: np.full(ta.size, fr.t, np.int64), "track_a": np.minimum(ta, tb),
+            "track_b": np.maximum(ta, tb)}))
 
     def measure(self, t: int, raw) -> _Frame:
         """Step 1: the cell table, neighbour pairs and compact labels of frame ``t``.
@@ -434,7 +443,8 @@ class _Tracker:
              "coverage": float})
         pairs_t = pd.concat(self.rows_pairs, ignore_index=True)
         divisions = division_evidence(tracks, divisions, pairs_t, **(evidence or {}))
-        t1 = find_t1(tracks, pairs_t, persistence=self.persistence)
+        vertices_t = pd.concat(self.rows_vertices, ignore_index=True)
+        t1 = find_t1(tracks, pairs_t, persistence=self.persistence, vertices=vertices_t)
         drift_t = pd.DataFrame(self.rows_drift, columns=[C.FRAME, "dy", "dx", "links", "new",
                                                          "ended", "gaps_closed", "divisions"])
-        return TrackingResult(tracks, divisions, t1, pairs_t, drift_t)
+        return TrackingResult(tracks, divisions, t1, pairs_t, drift_t, vertices_t)
