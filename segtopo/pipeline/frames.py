@@ -18,8 +18,11 @@ the level of stacks. Its frame-wise work is spread instead:
   frame cross every window's start), and the plan says so.
 * **topology**: cell tables of chunks of frames, computed on the workers, concatenated in
   frame order.
-* tracking, sigma_n, a_n, CEDH and figures run in the main process, sequentially (they
-  are cheap beside segmentation, and tracking links frame t to t+1 in order).
+* tracking, sigma_n, a_n and CEDH run in the main process, sequentially (they are cheap
+  beside segmentation, and tracking links frame t to t+1 in order).
+* **figures**: the overlay and the time-lapse animation's pictures, in one part per
+  worker, are drawn on the workers from the stack's outputs and written by the main
+  process (:func:`segtopo.pipeline.runners.figure_part`).
 
 The stages are pipelined: the labels the temporal pass yields go, frame by frame, to the
 ``labels.tif`` writer and to the stages that read them (:class:`Broadcast`): the cell
@@ -44,16 +47,21 @@ from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
-WINDOW = 4
-"""Frames per segmentation task on local workers."""
+WINDOW = 2
+"""Frames per segmentation task on local workers. Small, so that the pipeline fills and
+drains fast: the temporal pass starts when the first window is back, and the last
+windows end together on the workers (a short movie of 20-30 frames is a dozen windows);
+each window but the first also carries the raw frame before it (for the drift), so a
+raw frame is sent twice, a few milliseconds of the 0.4 s it takes to segment."""
 
-CLUSTER_WINDOW = 4
+CLUSTER_WINDOW = 2
 """Frames per segmentation task on a dask cluster. As small as on local workers: a task of
 one frame costs the scheduler about a millisecond, its results are held by the worker until
 they are taken, and the temporal pass starts when the first window is back."""
 
-TABLE_CHUNK = 4
-"""Frames per cell-table task."""
+TABLE_CHUNK = 2
+"""Frames per cell-table task (the last chunk, and so tracking's last frames, waits for
+its frames from the temporal pass)."""
 
 IN_FLIGHT = 2
 """Tasks in flight per worker (one running, one queued)."""
