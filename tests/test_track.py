@@ -560,3 +560,19 @@ def test_t1_an_edge_at_a_four_cell_vertex_for_longer_than_blink_is_no_change():
     res = track(np.stack([edge] * 4 + [cross] * 2 + [_quartet(22, 18)] * 6))
     assert res.t1[["frame", "kind"]].to_dict("records") == [
         {"frame": 5, "kind": "gained"}, {"frame": 5, "kind": "lost"}]
+
+
+def test_a_ctc_folder_takes_the_vertex_relation_too(tmp_path):
+    # `segtopo track` on a CTC folder (lineage_to_dir) must judge neighbour changes as
+    # track() does: a vertex held for 5 frames is no loss and regain
+    from segtopo import lineage
+    from segtopo.track import lineage_to_dir
+
+    edge, cross = _quartet(18, 22), _quartet(20, 20)
+    frames = [edge] * 3 + [cross] * 5 + [edge] * 4
+    tracks = pd.DataFrame([{"frame": t, "label": k, "track_id": k, "parent_track_id": 0}
+                           for t in range(len(frames)) for k in (1, 2, 3, 4)])
+    lineage.write_ctc(tmp_path / "gt", frames, tracks, ground_truth=True)
+    res = lineage_to_dir(tmp_path / "gt", tmp_path / "out", figures=False)
+    assert len(res.t1) == 0
+    assert len(find_t1(res.tracks, res.pairs)) == 2  # without the vertex relation

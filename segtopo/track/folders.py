@@ -190,8 +190,11 @@ def lineage_to_dir(
     """
     import shutil
 
+    import tifffile
+
     from segtopo import lineage
     from segtopo._atomic import atomic_path
+    from segtopo.topology import vertex_pairs
 
     lin, label_pairs = lineage._read_lineage(folder, background=background,
                                              min_contact=min_contact)
@@ -199,22 +202,29 @@ def lineage_to_dir(
     outdir.mkdir(parents=True, exist_ok=True)
     width = max(3, len(str(len(lin.files) - 1)))
     tracks = lin.tracks
-    pair_tables = []
+    pair_tables, vertex_tables = [], []
     by_frame = dict(tuple(tracks.groupby(C.FRAME)))
     for t, (path, pr) in enumerate(zip(lin.files, label_pairs, strict=True)):
         with atomic_path(outdir / f"mask{t:0{width}d}.tif") as tmp:
             shutil.copyfile(path, tmp)
         rows = by_frame.get(t, tracks.iloc[:0])
         lut = dict(zip(rows[C.LABEL].tolist(), rows[C.TRACK_ID].tolist(), strict=True))
-        ta = np.array([lut[v] for v in pr[C.LABEL_A].tolist()], dtype=np.int64)
-        tb = np.array([lut[v] for v in pr[C.LABEL_B].tolist()], dtype=np.int64)
-        pair_tables.append(pd.DataFrame({C.FRAME: np.full(ta.size, t, np.int64),
-                                         "track_a": np.minimum(ta, tb),
-                                         "track_b": np.maximum(ta, tb),
-                                         C.CONTACT: pr[C.CONTACT].to_numpy(np.int64)}))
+        # cells that meet at a vertex without sharing an edge: undecided for find_t1, as in
+        # track() (the 1-px membrane of a mask hides an edge of a pixel or two)
+        vp = vertex_pairs(tifffile.imread(path), background=background,
+                          pairs=pr if min_contact == 1 else None)
+        for table, pp in ((pair_tables, pr), (vertex_tables, vp)):
+            ta = np.array([lut[v] for v in pp[C.LABEL_A].tolist()], dtype=np.int64)
+            tb = np.array([lut[v] for v in pp[C.LABEL_B].tolist()], dtype=np.int64)
+            cols = {C.FRAME: np.full(ta.size, t, np.int64), "track_a": np.minimum(ta, tb),
+                    "track_b": np.maximum(ta, tb)}
+            if table is pair_tables:
+                cols[C.CONTACT] = pr[C.CONTACT].to_numpy(np.int64)
+            table.append(pd.DataFrame(cols))
     pairs = pd.concat(pair_tables, ignore_index=True).sort_values(
         [C.FRAME, "track_a", "track_b"], kind="stable").reset_index(drop=True)
-    t1 = find_t1(tracks, pairs, persistence=persistence)
+    vertices = pd.concat(vertex_tables, ignore_index=True)
+    t1 = find_t1(tracks, pairs, persistence=persistence, vertices=vertices)
     groups = {int(t): set(g.tolist()) for t, g in tracks.groupby(C.FRAME)[C.TRACK_ID]}
     ids = [groups.get(t, set()) for t in range(len(lin.files))]
     n_div = lin.divisions[C.FRAME].value_counts()
