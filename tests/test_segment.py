@@ -388,10 +388,12 @@ def test_segment_stack_streams_frames_like_segment(tissue):
     it = segment_stack(gen(), cell_diameter=25, temporal=False)
     first = next(it)
     assert len(seen) == 1  # frame by frame: one frame read per label image
-    assert np.array_equal(first, segment(image, cell_diameter=25))
+    # a movie's own defaults: no shape test, every edge sliver, no puncta filter
+    movie = dict(cell_diameter=25, merge_shape=False, edge_slivers=True, puncta=False)
+    assert np.array_equal(first, segment(image, **movie))
     rest = list(it)
     assert len(rest) == 2
-    assert np.array_equal(rest[1], segment(frames[2], cell_diameter=25))
+    assert np.array_equal(rest[1], segment(frames[2], **movie))
     with pytest.raises(TypeError, match="cell_diametre"):
         next(segment_stack(gen(), cell_diametre=25))  # options are segment's
 

@@ -8,7 +8,7 @@ from test_segment import matched
 from segtopo import segment as seg
 from segtopo import synthetic
 from segtopo.segment.frame import _smoothing_rel
-from segtopo.segment.watershed import _contrast_to_noise, _membrane_width
+from segtopo.segment.watershed import _contrast_to_noise, _membrane_width, _open_lines
 
 
 def f1(pred, truth):
@@ -60,8 +60,11 @@ def test_noisy_8bit_small_cells_beat_the_naive_watershed(monkeypatch):
     np.testing.assert_array_equal(image, before)
     assert ours >= 0.93
     assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels) + 0.02
+    # the smoothing rule, measured without the puncta filter (which narrows the gap to
+    # 0.964 / 0.963: its linear openings also cut noise blobs down)
+    plain = f1(seg.segment(image, puncta=False), t.labels)
     monkeypatch.setattr("segtopo.segment.frame._SMOOTH_REL_NOISY", 12)
-    assert ours > f1(seg.segment(image), t.labels) + 0.02
+    assert plain > f1(seg.segment(image, puncta=False), t.labels) + 0.02
 
 
 def test_two_cells_make_a_pinched_union_and_two_halves_a_convex_one():
@@ -118,7 +121,17 @@ def test_a_movie_keeps_the_contrast_only_merge_rule():
                                       membrane_variation=0.5, seed=1)
     (movie,) = list(seg.segment_stack([image]))  # movies keep every edge sliver too
     np.testing.assert_array_equal(movie, seg.segment(image, merge_shape=False,
-                                                     edge_slivers=True))
-    assert not np.array_equal(movie, seg.segment(image, edge_slivers=True))
+                                                     edge_slivers=True, puncta=False))
+    assert not np.array_equal(movie, seg.segment(image, edge_slivers=True, puncta=False))
     (shaped,) = list(seg.segment_stack([image], merge_shape=True))
-    np.testing.assert_array_equal(shaped, seg.segment(image, edge_slivers=True))
+    np.testing.assert_array_equal(shaped, seg.segment(image, edge_slivers=True, puncta=False))
+
+
+def test_line_openings_remove_blobs_and_keep_lines():
+    img = np.zeros((40, 40), np.float32)
+    img[10, 5:35] = 1.0  # a membrane: a line 30 px long
+    img[25:28, 20:23] = 1.0  # a punctum: 3 x 3 px
+    out = _open_lines(img, 7)
+    assert np.array_equal(out[10, 7:33], img[10, 7:33])
+    assert out[25:28, 20:23].max() == 0.0
+

@@ -166,10 +166,10 @@ def test_stacks_keep_every_sliver(tissues):
     _, image, _, _, _ = tissues[0]
     (lab,) = seg.segment_stack([image], cell_diameter=20, temporal=False)
     np.testing.assert_array_equal(lab, seg.segment(image, cell_diameter=20, edge_slivers=True,
-                                                   merge_shape=False))
+                                                   merge_shape=False, puncta=False))
     (lab,) = seg.segment_stack([image], cell_diameter=20, temporal=False, edge_slivers=None)
     np.testing.assert_array_equal(lab, seg.segment(image, cell_diameter=20, edge_slivers=True,
-                                                   merge_shape=False))
+                                                   merge_shape=False, puncta=False))
 
 
 def test_bad_edge_slivers_value():

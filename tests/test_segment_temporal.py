@@ -96,7 +96,7 @@ def test_daughter_merged_with_neighbour_after_rounding_is_split_back():
     assert found(plain) == 0
     out = list(segment_stack(images, cell_diameter=20))
     assert _unchanged(out[:2], plain[:2])
-    assert np.array_equal(out[1], segment(images[1], cell_diameter=20))
+    assert np.array_equal(out[1], segment(images[1], cell_diameter=20, puncta=False))
     assert not _same_cell(out[2], up, nb)
     daughter = np.bincount(out[2][up]).argmax()
     assert daughter == out[2].max()  # a new cell, numbered after the others

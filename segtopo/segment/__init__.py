@@ -21,7 +21,11 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    ``k = D // 10`` pixels, 1 <= k <= 4): Gaussian smoothing of
    ``sigma = D / 12`` on clean images and ``D / 10`` on noisy ones (linear in
    the measured contrast-to-noise ratio between 6 and 10; the embryo frames read
-   14, synthetic images of SNR 2-4 read 5-6); seeds = the h-minima (one per
+   14, synthetic images of SNR 2-4 read 5-6); bright puncta are then cut down to
+   their surroundings (``puncta``, on in :func:`segment`, off in
+   :func:`segment_stack`: the maximum over 8 directions of grey openings by a line of
+   ``0.3 D``, which keeps membranes, lines longer than that; family ``puncta`` F1
+   0.806 -> 0.837); seeds = the h-minima (one per
    connected blob) or the user's seed image; watershed
    (``skimage.segmentation.watershed``). Measured on the imaging-condition
    family (``benchmarks/bench_segment_family.py``): SNR 2 F1 0.943 -> 0.982,

@@ -28,6 +28,7 @@ from segtopo.segment.slivers import _split_edge_slivers, _split_needed_slivers
 from segtopo.segment.vertices import _resolve_vertices
 from segtopo.segment.watershed import (
     _FINE_REL,
+    _LINE_FRAC,
     _add_lines,
     _auto_seeds,
     _band_watershed,
@@ -40,6 +41,7 @@ from segtopo.segment.watershed import (
     _flatten,
     _membrane_width,
     _merge_weak,
+    _open_lines,
     _restore_vanished,
     _ridge_map,
 )
@@ -60,6 +62,7 @@ def segment(
     h: float = 0.15,
     merge_threshold: float = 0.3,
     merge_shape: bool | None = None,
+    puncta: bool | None = None,
     seeds=None,
     mask=None,
     correction=None,
@@ -106,6 +109,13 @@ def segment(
         weak boundary merges (the rule :func:`segment_stack` keeps: in a movie the shape
         test lets a faint junction be merged in one frame and not the next, which the
         tracker reads as divisions).
+    puncta : bool or None
+        None (default): True for one image, False in :func:`segment_stack`. True: bright
+        blobs shorter than 0.3 x ``cell_diameter`` in every direction (cytoplasmic
+        puncta, vesicles) are cut down to their surroundings before seeding, by the union
+        of linear openings; membranes, lines longer than that, are kept. Without it a
+        punctum or a chain of them splits its cell (family benchmark ``puncta``: cell F1
+        0.806 -> 0.837, README). Off in movies until it is measured on tracking.
     seeds : (M, N) ndarray of int, optional
         User seed labels (0 = none); each positive label grows into one cell.
         Replaces the automatic seeds; merging of weak boundaries is then off.
@@ -175,7 +185,7 @@ def segment(
 
 def _segment_image(
     image, *, cell_diameter, pixel_size, invert, smoothing, h, merge_threshold, merge_shape,
-    seeds, mask, correction, min_area, edge_fragments, edge_slivers, watershed_line,
+    puncta, seeds, mask, correction, min_area, edge_fragments, edge_slivers, watershed_line,
     resolve_vertices,
 ):
     """:func:`segment` (same arguments, all given), returning ``(labels, ridge)``.
@@ -208,6 +218,10 @@ def _segment_image(
         merge_shape = True
     elif not isinstance(merge_shape, bool | np.bool_):
         raise InputError(f"merge_shape must be True, False or None, got {merge_shape!r}")
+    if puncta is None:
+        puncta = True
+    elif not isinstance(puncta, bool | np.bool_):
+        raise InputError(f"puncta must be True, False or None, got {puncta!r}")
     if edge_slivers is None:
         edge_slivers = "interior"
     elif not (isinstance(edge_slivers, bool | np.bool_)
@@ -248,6 +262,7 @@ def _segment_image(
         h=h,
         merge_threshold=merge_threshold,
         merge_shape=bool(merge_shape),
+        puncta=bool(puncta),
         min_area=min_area,
         seeds=seeds,
         mask=mask,
@@ -273,7 +288,7 @@ def _smoothing_rel(cnr: float) -> float:
 
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
-    vertices=False, slivers=False, merge_shape=True,
+    vertices=False, slivers=False, merge_shape=True, puncta=False,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -283,6 +298,8 @@ def _segment(
     # coarse pass: find the cells on a grid where they are 10-20 pixels across
     k = _coarse_factor(diameter)
     fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
+    if puncta:
+        fs = _open_lines(fs, round(_LINE_FRAC * diameter / k))
     mask_c = None if mask is None else _block_reduce(mask.view(np.uint8), k, "max") > 0
     if seeds is not None:
         markers = _block_reduce(_relabel_sequential(seeds), k, "max")

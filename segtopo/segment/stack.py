@@ -191,7 +191,9 @@ def segment_frames(frames: Iterable, *, drift: bool = False, carry_correction: b
     # movies stay as the tracking figures were measured). None is "the default" (a scene
     # passes every option of segment(), its defaults included)
     options["edge_slivers"] = True
-    for key in ("merge_shape", "edge_slivers"):
+    # ... and no puncta filter (single frames only, not yet measured on tracking)
+    options["puncta"] = False
+    for key in ("merge_shape", "edge_slivers", "puncta"):
         if key in kwargs and kwargs[key] is None:
             kwargs.pop(key)
     for key in kwargs:

@@ -106,6 +106,32 @@ def _block_expand(img: np.ndarray, k: int, shape) -> np.ndarray:
     return np.repeat(np.repeat(img, k, axis=0), k, axis=1)[: shape[0], : shape[1]]
 
 
+_LINE_FRAC = 0.3  # puncta filter: bright structures shorter than this x the diameter go
+_LINE_ANGLES = 8  # ... in every one of this many directions
+
+
+def _open_lines(fs: np.ndarray, length: int) -> np.ndarray:
+    """Bright blobs removed, bright lines kept: the union of linear openings of ``fs``.
+
+    The maximum over ``_LINE_ANGLES`` directions of a grey opening by a line segment of
+    ``length`` px. A membrane is a line longer than that in one direction and survives;
+    a cytoplasmic punctum is compact, shorter than the segment in every direction, and is
+    cut down to its surroundings, so it no longer splits its cell into two basins. The
+    passes of the membranes (their dimmest points, where h-minima and merging decide)
+    are kept: the segment along the membrane has its minimum there.
+    """
+    n = max(3, int(length) | 1)
+    c = n // 2
+    out = None
+    for a in np.arange(_LINE_ANGLES) * np.pi / _LINE_ANGLES:
+        ker = np.zeros((n, n), np.uint8)
+        dx, dy = c * np.cos(a), c * np.sin(a)
+        cv2.line(ker, (round(c - dx), round(c - dy)), (round(c + dx), round(c + dy)), 1)
+        o = cv2.morphologyEx(fs, cv2.MORPH_OPEN, ker, borderType=cv2.BORDER_REPLICATE)
+        out = o if out is None else np.maximum(out, o, out=out)
+    return out
+
+
 def _auto_seeds(fs: np.ndarray, h: float) -> np.ndarray:
     """Seeds: the h-minima of the smoothed, contrast-normalised image, one label per blob."""
     from skimage.morphology import h_minima
