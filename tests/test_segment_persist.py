@@ -91,3 +91,18 @@ def test_a_division_that_stays_divided_is_left_alone(tissue):
     assert alone[2][left] != alone[2][right]
     assert mended[1][left] != mended[1][right]
     np.testing.assert_array_equal(mended[1], alone[1])
+
+
+def test_daughters_of_a_grown_mother_stay_apart_when_their_junction_fades_next(tissue):
+    # frames 0-1: a mother twice an ordinary cell (a and b as one); frame 2: the two
+    # daughters with their junction drawn; frame 3: the junction faded. The frames around
+    # see one cell, the image of frame 2 a junction: the daughters stay two (the one-frame
+    # membrane of an ordinary cell is merged, test above)
+    a, b = _inner_pair(tissue)
+    mother = np.where(tissue == b, a, tissue)
+    images = _render([mother, mother, tissue, mother])
+    pa, pb = _centres(tissue, (a, b))
+    mended = list(segment_stack(images))
+    assert len(set(_cells_at(mended[1], (pa, pb)))) == 1
+    ca, cb = _cells_at(mended[2], (pa, pb))
+    assert ca != cb and ca > 0 and cb > 0

@@ -13,8 +13,10 @@ mended where the two frames around it agree against it:
   membrane where the next frame parts it (seeded by the next cells' cores): a weak
   junction the single frame read as none;
 * *a one-frame membrane is dropped*: two touching cells that both lie mostly in one cell of
-  the previous frame and in one cell of the next frame are merged. A division never looks
-  like that: its daughters stay apart in the next frame.
+  the previous frame and in one cell of the next frame are merged, unless the membrane
+  between them is as bright on the ridge map as a junction. A division looks like that
+  when its new junction fades in the next frame (the daughters are one cell there): the
+  image, not the frames around, says the daughters are two.
 
 Imports: ``segtopo.segment.watershed`` and ``.mitosis`` (what a rounded cell is); never
 ``pipeline``, ``cli`` or ``report``.
@@ -32,6 +34,10 @@ _HELD = 0.6  # a cell of a frame around lies in a cell of this frame for >= this
 _COVER = 0.7  # the cells around held by one cell cover >= this share of it
 _MIN_SHARE = 0.2  # ... each at least this share of it
 _RIDGE_SEEN = 0.45  # a boundary with this much of the membranes' ridge (over the interior)
+# pieces of a grown mother (>= _GROWN x the median area in the previous frame) parted by a
+# membrane this bright on the ridge map are daughters, not a one-frame membrane
+_KEEP_SEEN = 0.6
+_GROWN = 1.5
 
 
 class _Overlap:
@@ -93,7 +99,7 @@ def _mend(lab: np.ndarray, before: np.ndarray, after: np.ndarray, ridge):
     splits.
     """
     ob, oa = _Overlap(lab, before), _Overlap(lab, after)
-    lab, merged = _merge_flashes(lab, ob, oa)
+    lab, merged = _merge_flashes(lab, ob, oa, ridge)
     if merged:
         ob, oa = _Overlap(lab, before), _Overlap(lab, after)
     lab, split = _split_faded(lab, before, after, ob, oa, ridge)
@@ -182,12 +188,14 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     return (out, n_split) if n_split else (lab, 0)
 
 
-def _merge_flashes(lab, ob, oa):
+def _merge_flashes(lab, ob, oa, ridge=None):
     """Merge the cells of ``lab`` that lie in one cell of the previous and of the next frame.
 
-    ``ob`` / ``oa``: the :class:`_Overlap` of ``lab`` with the previous / next frame. The
+    ``ob`` / ``oa``: the :class:`_Overlap` of ``lab`` with the previous / next frame,
+    ``ridge`` the ``(ridge map, core radius, lines)`` of ``lab``'s segmentation. The
     pieces (two or more) of one cell of both frames around are made one cell again, with
-    the 1-pixel line between them (if any). Returns the labels (a copy when cells were
+    the 1-pixel line between them (if any), unless the ridge map shows a membrane between
+    them (:func:`_keep_seen`). Returns the labels (a copy when cells were
     merged) and the number of cells merged away.
     """
     hb, ha = ob.home(), oa.home()
@@ -202,16 +210,76 @@ def _merge_flashes(lab, ob, oa):
     multi = count[idx] >= 2
     to = np.arange(hb.size)
     to[both[multi]] = both[first[idx]][multi]  # every piece -> the first of its group
+    if ridge is not None and _KEEP_SEEN is not None:
+        # pieces of a mother that had grown (a division under way) may part along a membrane
+        area_b = ob.area_o
+        grown = area_b[hb] >= _GROWN * np.median(area_b[1:][area_b[1:] > 0])
+        to = _keep_seen(lab, to, ridge, grown & (hb > 0))
     merged = np.flatnonzero(to != np.arange(hb.size))
+    if not merged.size:
+        return lab, 0
     out = to[lab].astype(lab.dtype)
     if (lab == 0).any():  # a 1-pixel line between two pieces now one cell joins it
-        pad = np.pad(lab, 1)
-        nb = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
-        big = np.iinfo(nb.dtype).max
-        mapped = to[nb]
-        lo = np.where(nb > 0, mapped, big).min(axis=0)
-        hi = mapped.max(axis=0)
-        parted = np.where(nb > 0, nb, big).min(axis=0) != nb.max(axis=0)
-        part = (lab == 0) & (hi > 0) & (lo == hi) & parted & np.isin(hi, to[merged])
-        out[part] = hi[part]
+        line, cell = _line_between(lab, to)
+        part = line & np.isin(cell, to[merged])
+        out[part] = cell[part]
     return out, int(merged.size)
+
+
+def _line_between(lab, to):
+    """The 1-pixel lines (label 0) between pieces that ``to`` makes one cell, and that cell.
+
+    ``to`` maps every label to its cell. Returns a mask of the line pixels whose
+    4-neighbours are two or more pieces of one cell, and per pixel the cell.
+    """
+    pad = np.pad(lab, 1)
+    nb = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
+    big = np.iinfo(nb.dtype).max
+    mapped = to[nb]
+    lo = np.where(nb > 0, mapped, big).min(axis=0)
+    hi = mapped.max(axis=0)
+    parted = np.where(nb > 0, nb, big).min(axis=0) != nb.max(axis=0)
+    return (lab == 0) & (hi > 0) & (lo == hi) & parted, hi
+
+
+def _keep_seen(lab, to, ridge, dividing):
+    """``to`` without the merges of a dividing mother's pieces parted by a bright membrane.
+
+    ``to`` maps every label to the first piece of its group; ``dividing`` (index = label)
+    marks the pieces whose cell of the previous frame had grown (>= ``_GROWN`` x the median
+    area: a division under way). The boundary pixels between pieces of one group (direct
+    contacts, or 1-pixel lines between them) are read on the ridge map (its 3 x 3 maximum);
+    a group of a dividing mother whose boundary averages >= ``_KEEP_SEEN`` of the way from
+    the cells' interior to their membranes is left apart: a membrane as bright as a
+    junction where a division is expected is the new junction, even when the next frame
+    loses it (it fades, as junctions do). An ordinary cell's one-frame membrane is merged
+    however bright it is.
+    """
+    g, r, _ = ridge
+    membrane, inside = _ridge_levels(lab, g, r)
+    if not np.isfinite(membrane) or membrane <= inside:
+        return to
+    gm = ndi.maximum_filter(g, size=3)
+    grp, val = [], []
+    for a, b, pa in ((lab[:, 1:], lab[:, :-1], gm[:, 1:]), (lab[1:, :], lab[:-1, :], gm[1:, :])):
+        ta, tb = to[a], to[b]
+        hit = (a != b) & (a > 0) & (b > 0) & (ta == tb)  # two pieces of one group
+        grp.append(ta[hit])
+        val.append(pa[hit])
+    if (lab == 0).any():  # 1-pixel lines between pieces
+        line, cell = _line_between(lab, to)
+        grp.append(cell[line])
+        val.append(gm[line])
+    grp, val = np.concatenate(grp), np.concatenate(val)
+    if not grp.size:
+        return to
+    n = np.bincount(grp, minlength=to.size)
+    mean = np.bincount(grp, weights=val, minlength=to.size) / np.maximum(n, 1)
+    seen = (n > 0) & ((mean - inside) / (membrane - inside) >= _KEEP_SEEN)
+    seen &= dividing
+    if not seen.any():
+        return to
+    out = to.copy()
+    apart = seen[to]
+    out[apart] = np.flatnonzero(apart)
+    return out

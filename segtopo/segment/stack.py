@@ -87,8 +87,9 @@ def segment_stack(frames: Iterable, *, temporal: bool = True, carry_correction: 
     own image shows a ridge where the next frame parts it (a weak junction read as none;
     a dividing mother shows no membrane where its daughters will part); cells that lie
     mostly in one cell of the previous frame and in one cell of the next one are merged
-    (a membrane seen for this frame only; a division is never undone, its daughters are
-    apart in the next frame). The last frame, and frames with corrections or seeds, are
+    (a membrane seen for this frame only), unless the membrane between them is as bright
+    on the ridge map as a junction (the new junction of a division that fades in the next
+    frame). The last frame, and frames with corrections or seeds, are
     left as segmented; the first one only has the next frame and its ridges.
 
     *Mitotic daughters* (``temporal=True``). A cell about to divide rounds up: in a
