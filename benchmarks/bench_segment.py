@@ -103,7 +103,7 @@ def main(argv=None):
     ratio = t_ours / t_ref
     print(f"skimage watershed(image), bare : {t_ref:6.2f} s")
     print(f"segment + cell_table + cedh    : {t_ours:6.2f} s  -> ratio {ratio:.2f} "
-          f"(target <= 1.5)")
+          f"(target <= 1.2, issue 13)")
     print(f"  segment {t_seg:.2f} s, cell_table {t_table:.2f} s, cedh {t_cedh:.3f} s; "
           f"{labels.max()} cells found")
     print(f"ambiguity layer: cell_table {t_amb:.3f} s with it, {t_plain:.3f} s without "
