@@ -424,11 +424,15 @@ def read_ctc(folder, *, background: int = 0, min_contact: int = 1) -> CTCLineage
     return _read_lineage(folder, background=background, min_contact=min_contact)[0]
 
 
-def _read_lineage(folder, *, background: int, min_contact: int):
-    """:func:`read_ctc`, plus each frame's neighbour pairs (label space), from one read."""
+def _read_lineage(folder, *, background: int, min_contact: int, vertices: bool = False):
+    """:func:`read_ctc`, plus each frame's neighbour pairs (label space), from one read.
+
+    With ``vertices``, also each frame's :func:`segtopo.topology.vertex_pairs` (cells that
+    meet at a membrane pixel without contact), returned third.
+    """
     import tifffile
 
-    from segtopo.topology import cell_table, neighbor_pairs
+    from segtopo.topology import cell_table, neighbor_pairs, vertex_pairs
 
     table = validate_ctc(folder)
     d, _, prefix = _find_ctc(folder)
@@ -447,12 +451,15 @@ def _read_lineage(folder, *, background: int, min_contact: int):
         p = parent_of[lbl]
         if p > 0 and n_children.get(p, 0) >= 2:
             track_parent[root[lbl]] = root[p]
-    frames, pairs = [], []
+    frames, pairs, verts = [], [], []
     for t, p in enumerate(files):
         lab = check_labels(tifffile.imread(p), source=p)
         pairs.append(neighbor_pairs(lab, background=background, min_contact=min_contact))
         frames.append(cell_table(lab, background=background, min_contact=min_contact, frame=t,
                                  pairs=pairs[-1]))
+        if vertices:  # vertex_pairs needs every contact (min_contact 1)
+            verts.append(vertex_pairs(lab, background=background,
+                                      pairs=pairs[-1] if min_contact == 1 else None))
     cells = pd.concat(frames, ignore_index=True)
     lbl = cells[C.LABEL].to_numpy()
     tid = np.array([root[v] for v in lbl.tolist()], dtype=np.int64)
@@ -461,7 +468,8 @@ def _read_lineage(folder, *, background: int, min_contact: int):
                  np.array([track_parent.get(v, 0) for v in tid.tolist()], dtype=np.int64))
     cells["ctc_label"] = lbl.astype(np.int64)
     divisions = _divisions_from_tracks(cells)
-    return CTCLineage(table, cells, divisions, files), pairs
+    lin = CTCLineage(table, cells, divisions, files)
+    return (lin, pairs, verts) if vertices else (lin, pairs)
 
 
 def _divisions_from_tracks(tracks: pd.DataFrame) -> pd.DataFrame:

@@ -302,9 +302,9 @@ def vertex_pairs(labels, *, background: int = 0, pairs: pd.DataFrame | None = No
         # cells on opposite sides of the pixel are in contact across it (_contacts)
         across = (((ring[:, 3] != ring[:, 4]) & (ring[:, 3] > 0) & (ring[:, 4] > 0))
                   | ((ring[:, 1] != ring[:, 6]) & (ring[:, 1] > 0) & (ring[:, 6] > 0)))
-        ring = np.sort(ring, axis=1)
-        if background > 0:
+        if background > 0:  # before sorting: the columns must stay in order with it as 0
             ring[ring == background] = 0
+        ring = np.sort(ring, axis=1)
         new = (ring > 0) & np.concatenate([np.ones((len(ring), 1), bool),
                                            ring[:, 1:] != ring[:, :-1]], axis=1)
         distinct = new.sum(1)
@@ -319,9 +319,9 @@ def vertex_pairs(labels, *, background: int = 0, pairs: pd.DataFrame | None = No
         codes = np.unique(codes[(codes // top > 0) & (codes // top != codes % top)])
         known = np.sort(pairs[C.LABEL_A].to_numpy(np.int64) * top
                         + pairs[C.LABEL_B].to_numpy(np.int64))
-        pos = np.minimum(np.searchsorted(known, codes), max(known.size - 1, 0))
-        codes = codes[known[pos] != codes] if known.size else codes
         lo, hi = codes // top, codes % top
+        keep = ~_is_pair(known, lo, hi, top - 1)  # _is_pair packs by its top + 1
+        lo, hi = lo[keep], hi[keep]
     both = np.stack([lo, hi], axis=1)
     dtype = labels.dtype if np.issubdtype(labels.dtype, np.integer) else np.int64
     return pd.DataFrame({C.LABEL_A: both[:, 0].astype(dtype), C.LABEL_B: both[:, 1].astype(dtype)})

@@ -576,3 +576,12 @@ def test_a_ctc_folder_takes_the_vertex_relation_too(tmp_path):
     res = lineage_to_dir(tmp_path / "gt", tmp_path / "out", figures=False)
     assert len(res.t1) == 0
     assert len(find_t1(res.tracks, res.pairs)) == 2  # without the vertex relation
+
+
+def test_vertex_pairs_never_pair_a_cell_with_the_background_label():
+    from segtopo.topology import vertex_pairs
+
+    cross = _quartet(20, 20)
+    lab = np.where(cross == 4, 9, cross).astype(np.uint16)  # the bottom-right cell is outside
+    got = vertex_pairs(lab, background=9)
+    assert got.to_dict("list") == {"label_a": [2], "label_b": [3]}

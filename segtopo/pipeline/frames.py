@@ -330,11 +330,11 @@ def table_chunk(task: dict):
         labels = _label_pages(task["labels"], task["start"], task["stop"])
     measure = task.get("measure")
     shared = measure is not None and task["masks"] is None and _same_table(task, measure)
+    if measure is not None:
+        from segtopo.track.tracker import measure_frame
     for t, lab, m in zip(range(task["start"], task["stop"]), labels, masks, strict=True):
         lab = np.asarray(lab).astype(np.int32, copy=False)
         if measure is not None:
-            from segtopo.track.tracker import measure_frame
-
             measured.append(measure_frame(t, lab, **measure))
         if shared:  # the table tracking measured is this one: not computed twice
             tables.append(measured[-1].cells.copy())
@@ -343,4 +343,4 @@ def table_chunk(task: dict):
                                    mask=None if m is None else np.asarray(m) != 0,
                                    **task["options"]))
     table = pd.concat(tables, ignore_index=True)
-    return table if task.get("measure") is None else (table, measured)
+    return table if measure is None else (table, measured)

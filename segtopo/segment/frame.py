@@ -38,6 +38,7 @@ from segtopo.segment.watershed import (
     _contrast_to_noise,
     _cores,
     _drop_edge_fragments,
+    _flat_crop,
     _flatten,
     _membrane_width,
     _merge_weak,
@@ -247,9 +248,10 @@ def _segment_image(
     diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
     diameter = float(max(diameter, 3.0))
     if smoothing is None:
-        sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter))
+        fn = _flat_crop(f, diameter)
+        sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter, fn))
         # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
-        room = (diameter / _TOTAL_REL) ** 2 - _membrane_width(f, diameter) ** 2
+        room = (diameter / _TOTAL_REL) ** 2 - _membrane_width(f, diameter, fn) ** 2
         sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing

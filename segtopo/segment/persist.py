@@ -146,7 +146,7 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     n_split = 0
     # a rounded cell (enlarged and round, as a mitotic mother is) is never split: the
     # frames around part it because it divides, or because it grew out of two pieces
-    cand = np.array(sorted(set(next_held) | set(prev_held)), np.int64)
+    cand = np.array(sorted(next_held), np.int64)  # prev_held is a part of it
     if cand.size:
         area = ob.area_c
         big = cand[area[cand] >= _MITOTIC_AREA * np.median(area[1:][area[1:] > 0])]
@@ -188,7 +188,7 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     return (out, n_split) if n_split else (lab, 0)
 
 
-def _merge_flashes(lab, ob, oa, ridge=None):
+def _merge_flashes(lab, ob, oa, ridge):
     """Merge the cells of ``lab`` that lie in one cell of the previous and of the next frame.
 
     ``ob`` / ``oa``: the :class:`_Overlap` of ``lab`` with the previous / next frame,
@@ -210,11 +210,10 @@ def _merge_flashes(lab, ob, oa, ridge=None):
     multi = count[idx] >= 2
     to = np.arange(hb.size)
     to[both[multi]] = both[first[idx]][multi]  # every piece -> the first of its group
-    if ridge is not None and _KEEP_SEEN is not None:
-        # pieces of a mother that had grown (a division under way) may part along a membrane
-        area_b = ob.area_o
-        grown = area_b[hb] >= _GROWN * np.median(area_b[1:][area_b[1:] > 0])
-        to = _keep_seen(lab, to, ridge, grown & (hb > 0))
+    # pieces of a mother that had grown (a division under way) may part along a membrane
+    area_b = ob.area_o
+    grown = area_b[hb] >= _GROWN * np.median(area_b[1:][area_b[1:] > 0])
+    to = _keep_seen(lab, to, ridge, grown & (hb > 0))
     merged = np.flatnonzero(to != np.arange(hb.size))
     if not merged.size:
         return lab, 0
@@ -255,6 +254,8 @@ def _keep_seen(lab, to, ridge, dividing):
     loses it (it fades, as junctions do). An ordinary cell's one-frame membrane is merged
     however bright it is.
     """
+    if not dividing[to[to != np.arange(to.size)]].any():  # no group is a dividing mother's
+        return to
     g, r, _ = ridge
     membrane, inside = _ridge_levels(lab, g, r)
     if not np.isfinite(membrane) or membrane <= inside:

@@ -34,7 +34,14 @@ def _flatten(f: np.ndarray, diameter: float) -> np.ndarray:
 _CNR_CROP = 512  # the contrast-to-noise ratio is measured on at most a central crop this big
 
 
-def _contrast_to_noise(f: np.ndarray, diameter: float) -> float:
+def _flat_crop(f: np.ndarray, diameter: float) -> np.ndarray:
+    """The central ``_CNR_CROP`` square of an image, flattened: what the two probes below read."""
+    h, w = f.shape
+    y0, x0 = max(0, (h - _CNR_CROP) // 2), max(0, (w - _CNR_CROP) // 2)
+    return _flatten(f[y0 : y0 + _CNR_CROP, x0 : x0 + _CNR_CROP], diameter)
+
+
+def _contrast_to_noise(f: np.ndarray, diameter: float, fn: np.ndarray | None = None) -> float:
     """Membrane contrast over pixel noise of an image, measured in its flattened form.
 
     On a central crop: the noise is the robust spread of the flattened image minus its
@@ -43,10 +50,7 @@ def _contrast_to_noise(f: np.ndarray, diameter: float) -> float:
     synthetic images of SNR 2-4 (the flattening caps it there), 8.8 at SNR 8, 15 at
     SNR 16, 14 on the embryo frames and 20-100 on the wing-disc movies.
     """
-    h, w = f.shape
-    y0, x0 = max(0, (h - _CNR_CROP) // 2), max(0, (w - _CNR_CROP) // 2)
-    crop = f[y0 : y0 + _CNR_CROP, x0 : x0 + _CNR_CROP]
-    fn = _flatten(crop, diameter)
+    fn = _flat_crop(f, diameter) if fn is None else fn  # fn: _flat_crop, when already made
     low = fn < np.percentile(fn, 40)
     r = (fn - cv2.blur(fn, (3, 3)))[low]
     noise = 1.4826 * float(np.median(np.abs(r - np.median(r)))) / np.sqrt(8 / 9)
@@ -57,7 +61,7 @@ def _contrast_to_noise(f: np.ndarray, diameter: float) -> float:
 _WIDTH_SIGMA = 1.5  # the membrane width is read from the Hessian of the image smoothed this much
 
 
-def _membrane_width(f: np.ndarray, diameter: float) -> float:
+def _membrane_width(f: np.ndarray, diameter: float, fn: np.ndarray | None = None) -> float:
     """Gaussian width (sigma, px) of the membrane profile: the PSF and the membrane itself.
 
     On the central crop of :func:`_contrast_to_noise`, flattened and smoothed by
@@ -67,9 +71,8 @@ def _membrane_width(f: np.ndarray, diameter: float) -> float:
     synthetic images of PSF sigma 1 (1-px membranes; 1.7 for 4-px ones), 2.0 at PSF 2,
     2.5 at PSF 3 (it reads wide profiles short) and 1.85 on the embryo frames.
     """
-    h, w = f.shape
-    y0, x0 = max(0, (h - _CNR_CROP) // 2), max(0, (w - _CNR_CROP) // 2)
-    fs = _blur(_flatten(f[y0 : y0 + _CNR_CROP, x0 : x0 + _CNR_CROP], diameter), _WIDTH_SIGMA)
+    fn = _flat_crop(f, diameter) if fn is None else fn
+    fs = _blur(fn, _WIDTH_SIGMA)
     gy, gx = np.gradient(fs)
     gyy, gyx = np.gradient(gy)
     _, gxx = np.gradient(gx)

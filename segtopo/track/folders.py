@@ -190,37 +190,35 @@ def lineage_to_dir(
     """
     import shutil
 
-    import tifffile
-
     from segtopo import lineage
     from segtopo._atomic import atomic_path
-    from segtopo.topology import vertex_pairs
 
-    lin, label_pairs = lineage._read_lineage(folder, background=background,
-                                             min_contact=min_contact)
+    lin, label_pairs, label_vertices = lineage._read_lineage(
+        folder, background=background, min_contact=min_contact, vertices=True)
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     width = max(3, len(str(len(lin.files) - 1)))
     tracks = lin.tracks
     pair_tables, vertex_tables = [], []
     by_frame = dict(tuple(tracks.groupby(C.FRAME)))
-    for t, (path, pr) in enumerate(zip(lin.files, label_pairs, strict=True)):
+    for t, (path, pr, vp) in enumerate(zip(lin.files, label_pairs, label_vertices,
+                                           strict=True)):
         with atomic_path(outdir / f"mask{t:0{width}d}.tif") as tmp:
             shutil.copyfile(path, tmp)
         rows = by_frame.get(t, tracks.iloc[:0])
         lut = dict(zip(rows[C.LABEL].tolist(), rows[C.TRACK_ID].tolist(), strict=True))
-        # cells that meet at a vertex without sharing an edge: undecided for find_t1, as in
-        # track() (the 1-px membrane of a mask hides an edge of a pixel or two)
-        vp = vertex_pairs(tifffile.imread(path), background=background,
-                          pairs=pr if min_contact == 1 else None)
-        for table, pp in ((pair_tables, pr), (vertex_tables, vp)):
+
+        def in_tracks(pp, t=t, lut=lut):
             ta = np.array([lut[v] for v in pp[C.LABEL_A].tolist()], dtype=np.int64)
             tb = np.array([lut[v] for v in pp[C.LABEL_B].tolist()], dtype=np.int64)
-            cols = {C.FRAME: np.full(ta.size, t, np.int64), "track_a": np.minimum(ta, tb),
+            return {C.FRAME: np.full(ta.size, t, np.int64), "track_a": np.minimum(ta, tb),
                     "track_b": np.maximum(ta, tb)}
-            if table is pair_tables:
-                cols[C.CONTACT] = pr[C.CONTACT].to_numpy(np.int64)
-            table.append(pd.DataFrame(cols))
+
+        pair_tables.append(pd.DataFrame({**in_tracks(pr),
+                                         C.CONTACT: pr[C.CONTACT].to_numpy(np.int64)}))
+        # cells that meet at a vertex without sharing an edge: undecided for find_t1, as in
+        # track() (the 1-px membrane of a mask hides an edge of a pixel or two)
+        vertex_tables.append(pd.DataFrame(in_tracks(vp)))
     pairs = pd.concat(pair_tables, ignore_index=True).sort_values(
         [C.FRAME, "track_a", "track_b"], kind="stable").reset_index(drop=True)
     vertices = pd.concat(vertex_tables, ignore_index=True)
@@ -238,7 +236,7 @@ def lineage_to_dir(
         "gaps_closed": np.zeros(len(frames), np.int64),
         "divisions": np.array([int(n_div.get(t, 0)) for t in frames], dtype=np.int64),
     })
-    result = TrackingResult(tracks, lin.divisions, t1, pairs, drift)
+    result = TrackingResult(tracks, lin.divisions, t1, pairs, drift, vertices)
     lineage.write_ctc_tracks(outdir / "res_track.txt", lin.track_table)
     _write_timelapse_tables(outdir, result, frame_interval=frame_interval, lookback=lookback,
                             classes=classes, figures=figures, parquet=parquet)

@@ -29,16 +29,10 @@ def _check_persistence(persistence) -> int:
     return k
 
 
-def _check_blink(blink) -> int:
-    if isinstance(blink, bool) or not isinstance(blink, (int, np.integer)) or blink < 0:
-        raise InputError(f"blink must be a whole number of frames >= 0, got {blink!r}")
-    return int(blink)
-
-
-def _check_min_edge(min_edge) -> int:
-    if isinstance(min_edge, bool) or not isinstance(min_edge, (int, np.integer)) or min_edge < 1:
-        raise InputError(f"min_edge must be a whole number of pixels >= 1, got {min_edge!r}")
-    return int(min_edge)
+def _check_count(value, *, name: str, least: int, unit: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise InputError(f"{name} must be a whole number of {unit} >= {least}, got {value!r}")
+    return int(value)
 
 
 def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
@@ -94,8 +88,8 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         by frame, track_a, track_b.
     """
     k = _check_persistence(persistence)
-    L = _check_min_edge(min_edge)
-    blink = _check_blink(blink)
+    L = _check_count(min_edge, name="min_edge", least=1, unit="pixels")
+    blink = _check_count(blink, name="blink", least=0, unit="frames")
     empty = pd.DataFrame({C.FRAME: pd.Series(dtype=np.int64),
                           "track_a": pd.Series(dtype=np.int64),
                           "track_b": pd.Series(dtype=np.int64),
