@@ -78,7 +78,9 @@ def _run(args: argparse.Namespace) -> int:
         # not a scene or a folder of stacks) runs frame-parallel: its workers import less
         import os
 
-        one = not is_scene and (os.path.isfile(src) or src.rstrip("/").endswith(".zarr"))
+        from segtopo.ngff import is_zarr
+
+        one = not is_scene and (os.path.isfile(src) or is_zarr(src))
         pipeline.start_workers(frames=one)
     direct = {"--kind": args.kind != "auto", "--axes": args.axes is not None,
               "--pixel-size": args.pixel_size is not None,
