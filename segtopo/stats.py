@@ -533,8 +533,9 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
     >>> fit = fit_sigma(one)
     >>> fit["success"], fit["lambda"]
     (False, nan)
-    >>> print(fit["message"])
-    too few divisions to fit lambda: 1 division in 1 polygon class; the fit needs >= 15 divisions in >= 3 classes (min_divisions, min_classes)
+    >>> print(fit["message"])  # doctest: +NORMALIZE_WHITESPACE
+    too few divisions to fit lambda: 1 division in 1 polygon class;
+    the fit needs >= 15 divisions in >= 3 classes (min_divisions, min_classes)
     """
     from scipy import optimize, stats
 
