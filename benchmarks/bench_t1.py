@@ -67,7 +67,9 @@ SETTINGS = [("every contact change (naive)", None), *(
     (f"persistence {k}, blink {b}", {"persistence": k, "blink": b})
     for k, b in ((1, 0), (2, 0), (3, 0), (1, 3), (2, 2), (2, 3), (2, 4), (3, 3))), *(
     (f"persistence {k}, blink {b}, vertex", {"persistence": k, "blink": b, "vertex": True})
-    for k, b in ((2, 0), (2, 2), (2, 3), (3, 3)))]
+    for k, b in ((2, 0), (2, 2), (2, 3), (2, 4), (3, 2), (3, 3))), *(
+    (f"persistence 2, blink 2, vertex, min_edge {m}",
+     {"persistence": 2, "blink": 2, "vertex": True, "min_edge": m}) for m in (2, 3))]
 
 
 def vertex_table(labels, tracks: pd.DataFrame) -> pd.DataFrame:
@@ -308,43 +310,91 @@ def _movies(seed):
     yield CONDITIONS[4], np.stack(list(segment_stack(rounding.images))), rounding
 
 
-def main(seeds=range(6), default_only=False):
-    settings = [("defaults", {})] if default_only else SETTINGS
-    rows = []
+def contexts(seeds, cache=None):
+    """Per seed and condition: the tracking and the truth it is scored against.
+
+    ``cache``: a pickle holding them (written when absent), so settings can be compared
+    without segmenting and tracking again.
+    """
+    if cache is not None and Path(cache).is_file():
+        yield from pd.read_pickle(cache)
+        return
+    out = []
     t0 = time.perf_counter()
     for seed in seeds:
         for cond, labels, movie in _movies(seed):
             res = track(labels)
-            cells = _cell_map(labels, movie, res)
             nb = movie.neighbors.set_index(["frame", "track_a", "track_b"])["length"]
             nb = nb[~nb.index.duplicated()]
-            resolvable = _resolvable(movie, nb)
             changes = true_changes(movie)
-            truth = changes[changes["long"] & _in_view_span(changes, movie)]
-            any_keys, long_keys = _window_keys(changes), _window_keys(changes[changes["long"]])
-            vert = vertex_table(labels, res.tracks)
-            for name, kw in settings:
-                if kw is not None and kw.get("vertex"):
-                    kw = {**{k: v for k, v in kw.items() if k != "vertex"}, "vertices": vert}
-                ev = (naive_t1(res.tracks, res.pairs) if kw is None
-                      else find_t1(res.tracks, res.pairs, **kw))
-                ev = _to_truth(ev, cells)
-                calls = ev[_in_view(ev, movie, back=(0, 1, 2))]
-                strict = calls[_existing_long(calls, nb)]
-                lenient = strict[_absent_other_side(strict, nb)]
-                rows.append({"condition": cond, "setting": name, "seed": seed,
-                             "calls": len(calls), "at_change": int(_hit(calls, any_keys).sum()),
-                             "calls_long": len(strict),
-                             "long_at_change": int(_hit(strict, any_keys).sum()),
-                             "at_long_change": int(_hit(calls, long_keys).sum()),
-                             "truth": len(truth), "truth_found": int(_found(truth, ev).sum()),
-                             "events": len(strict), "right": int(_match(strict, movie.t1).sum()),
-                             "events_lenient": len(lenient),
-                             "right_lenient": int(_match(lenient, movie.t1).sum()),
-                             "true": len(resolvable),
-                             "found": int(_match(resolvable, ev).sum()),
-                             "found_within_2": int(_match(resolvable, ev, tol=2).sum())})
+            ctx = {"condition": cond, "seed": seed, "tracks": res.tracks, "pairs": res.pairs,
+                   "vertices": vertex_table(labels, res.tracks),
+                   "cells": _cell_map(labels, movie, res), "nb": nb,
+                   "resolvable": _resolvable(movie, nb), "changes": changes,
+                   "truth": changes[changes["long"] & _in_view_span(changes, movie)],
+                   "movie_tracks": movie.tracks[["frame", "track_id", "is_border"]],
+                   "movie_t1": movie.t1}
+            if cache is None:
+                yield ctx
+            else:
+                out.append(ctx)
         print(f"seed {seed} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    if cache is not None:
+        pd.to_pickle(out, cache)
+        yield from out
+
+
+class _View:
+    """The parts of a movie that scoring reads (``_in_view``)."""
+
+    def __init__(self, tracks, t1):
+        self.tracks, self.t1 = tracks, t1
+
+
+def score(ctx: dict, ev: pd.DataFrame) -> dict:
+    """The counts of one setting's calls ``ev`` (in our track ids) on one movie ``ctx``."""
+    movie, nb, changes, truth = (_View(ctx["movie_tracks"], ctx["movie_t1"]), ctx["nb"],
+                                 ctx["changes"], ctx["truth"])
+    any_keys, long_keys = _window_keys(changes), _window_keys(changes[changes["long"]])
+    ev = _to_truth(ev, ctx["cells"])
+    calls = ev[_in_view(ev, movie, back=(0, 1, 2))]
+    strict = calls[_existing_long(calls, nb)]
+    lenient = strict[_absent_other_side(strict, nb)]
+    resolvable = ctx["resolvable"]
+    return {"calls": len(calls), "at_change": int(_hit(calls, any_keys).sum()),
+            "calls_long": len(strict),
+            "long_at_change": int(_hit(strict, any_keys).sum()),
+            "at_long_change": int(_hit(calls, long_keys).sum()),
+            "truth": len(truth), "truth_found": int(_found(truth, ev).sum()),
+            "events": len(strict), "right": int(_match(strict, movie.t1).sum()),
+            "events_lenient": len(lenient),
+            "right_lenient": int(_match(lenient, movie.t1).sum()),
+            "true": len(resolvable),
+            "found": int(_match(resolvable, ev).sum()),
+            "found_within_2": int(_match(resolvable, ev, tol=2).sum())}
+
+
+def run_setting(ctx: dict, kw) -> pd.DataFrame:
+    """``find_t1`` at setting ``kw`` (None: the naive baseline) on one movie's tracking."""
+    if kw is None:
+        return naive_t1(ctx["tracks"], ctx["pairs"])
+    if kw.get("vertex"):
+        kw = {**{k: v for k, v in kw.items() if k != "vertex"}, "vertices": ctx["vertices"]}
+    return find_t1(ctx["tracks"], ctx["pairs"], **kw)
+
+
+def main(seeds=range(6), default_only=False, cache=None):
+    import inspect
+
+    # find_t1's defaults, with the vertex pairs where this checkout's find_t1 takes them
+    vertex = "vertices" in inspect.signature(find_t1).parameters
+    settings = [("defaults", {"vertex": True} if vertex else {})] if default_only else SETTINGS
+    rows = []
+    t0 = time.perf_counter()
+    for ctx in contexts(seeds, cache):
+        for name, kw in settings:
+            rows.append({"condition": ctx["condition"], "setting": name, "seed": ctx["seed"],
+                         **score(ctx, run_setting(ctx, kw))})
     t = pd.DataFrame(rows)
     g = t.groupby(["condition", "setting"], sort=False).sum(numeric_only=True).drop(columns="seed")
     g["precision"] = g["long_at_change"] / g["calls_long"]
@@ -412,10 +462,12 @@ if __name__ == "__main__":
     ap.add_argument("--default-only", action="store_true",
                     help="score find_t1's defaults only (e.g. another checkout's)")
     ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--cache", metavar="FILE",
+                    help="keep the trackings in FILE (a pickle) and read them from it")
     ap.add_argument("--speed", metavar="TABLES", help="time find_t1 against another checkout")
     ap.add_argument("--against", default="/work/main", help="the other checkout (--speed)")
     args = ap.parse_args()
     if args.speed:
         speed(args.speed, args.against)
     else:
-        main(range(args.seeds), args.default_only)
+        main(range(args.seeds), args.default_only, args.cache)

@@ -392,8 +392,9 @@ def test_t1_an_edge_out_of_sight_for_a_few_frames_is_no_change_unless_others_mee
     # (1, 4) gone for 3 frames, nobody else meets: no change with blink >= 3
     states = [on] * 2 + [off] * 3 + [on] * 3
     tracks, pairs = _t1_tables(states)
-    assert len(find_t1(tracks, pairs, persistence=2)) == 0
-    assert len(find_t1(tracks, pairs, persistence=2, blink=2)) == 2
+    assert len(find_t1(tracks, pairs, persistence=2, blink=3)) == 0
+    assert len(find_t1(tracks, pairs, persistence=2)) == 2  # the default, blink 2
+    assert len(find_t1(*_t1_tables([on] * 2 + [off] * 2 + [on] * 3), persistence=2)) == 0
     # the same, but (2, 3) meets while (1, 4) is apart: two exchanges, all four changes
     states = [on] * 2 + [off | {(2, 3)}] * 3 + [on] * 3
     t1 = find_t1(*_t1_tables(states), persistence=2)
@@ -417,6 +418,16 @@ def test_t1_min_edge_ignores_a_blinking_short_contact_and_dates_a_gain_early():
         {"frame": 4, "track_a": 1, "track_b": 3, "kind": "lost"}]
     with pytest.raises(InputError, match="min_edge must be a whole number of pixels"):
         find_t1(tracks, pairs, min_edge=0)
+
+
+def test_t1_contact_under_min_edge_does_not_confirm_a_gain():
+    # a contact of 1-2 px for two frames and one frame of a 4 px edge, then apart: the edge
+    # was seen once; dated from the first contact it would have held 3 frames
+    tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in [0, 0, 1, 2, 4, 0, 0, 0]])
+    assert len(find_t1(tracks, pairs, persistence=2, blink=0, min_edge=3)) == 0
+    tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in [0, 0, 1, 2, 4, 4, 0, 0]])
+    assert find_t1(tracks, pairs, persistence=2, blink=0, min_edge=3)[
+        ["frame", "kind"]].to_dict("split")["data"] == [[2, "gained"], [6, "lost"]]
 
 
 def test_t1_on_synthetic_tissue_agrees_with_truth_within_a_frame(movie, tracked):
@@ -560,6 +571,22 @@ def test_t1_an_edge_at_a_four_cell_vertex_for_longer_than_blink_is_no_change():
     res = track(np.stack([edge] * 4 + [cross] * 2 + [_quartet(22, 18)] * 6))
     assert res.t1[["frame", "kind"]].to_dict("records") == [
         {"frame": 5, "kind": "gained"}, {"frame": 5, "kind": "lost"}]
+
+
+def test_t1_a_state_seen_for_fewer_frames_than_persistence_between_vertex_frames_is_none():
+    # top-right and bottom-left share an edge, meet at a vertex for 3 frames, the other pair
+    # shares an edge for one frame, the vertex again, then the first edge is back: the new
+    # state was seen in one frame only, the vertex frames show neither state
+    edge, cross, other = _quartet(18, 22), _quartet(20, 20), _quartet(22, 18)
+    res = track(np.stack([edge] * 3 + [cross] * 3 + [other] + [cross] + [edge] * 4))
+    assert len(res.t1) == 0
+    # with persistence 1 one frame suffices: two exchanges (as persistence 2 found when it
+    # counted frames from the date, the vertex's first frame, instead of frames seen)
+    assert len(find_t1(res.tracks, res.pairs, vertices=res.vertices, persistence=1)) == 4
+    # seen in 2 frames, the exchange holds (then undone by the second one, 5 frames on)
+    res = track(np.stack([edge] * 3 + [cross] * 3 + [other] * 2 + [cross] + [edge] * 4))
+    assert res.t1[["frame", "track_a", "track_b", "kind"]].to_dict("split")["data"] == [
+        [5, 1, 4, "gained"], [5, 2, 3, "lost"], [9, 1, 4, "lost"], [9, 2, 3, "gained"]]
 
 
 def test_a_ctc_folder_takes_the_vertex_relation_too(tmp_path):

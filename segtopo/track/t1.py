@@ -15,7 +15,7 @@ from segtopo._validate import InputError
 MIN_EDGE = 1
 _QUARTET_WINDOW = 4  # frames between the loss and the gain of one exchange, at most
 _PAIR_BLOCK = 4096  # neighbour pairs whose series are walked at once
-BLINK = 3
+BLINK = 2
 
 
 def _check_persistence(persistence) -> int:
@@ -50,7 +50,9 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         optionally, ``contact`` (pixels, as :func:`segtopo.topology.neighbor_pairs`).
     persistence : int
         A change counts when the new state holds in ``persistence`` consecutive observed
-        frames (1 = every change counts). A change back before that (flicker) cancels it;
+        frames (1 = every change counts), counting only the frames that show it (an edge,
+        or the cells apart; not the undecided frames at a vertex or of a contact under
+        ``min_edge``). A change back before that (flicker) cancels it;
         changes in the last ``persistence - 1`` frames of a pair's observation cannot be
         confirmed and count only as one half of an exchange whose other half is confirmed
         (below). After a division, the mother is represented by its daughters for this check.
@@ -58,7 +60,7 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         A lone change (not one half of an exchange) that the same pair undoes by a lone
         change within ``blink`` frames is dropped with it: an edge that goes out of sight
         for a few frames while no other pair meets (the 1-px membrane of a label image
-        hides an edge under ~2 px). 0 = off; 3 (the default) chosen by
+        hides an edge under ~2 px). 0 = off; 2 (the default) chosen by
         ``benchmarks/bench_t1.py``.
     min_edge : int
         Hysteresis on the contact length (needs ``contact``): a pair has an edge from
@@ -69,8 +71,8 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         Pairs that meet at a four-cell vertex without contact, per frame, in track ids:
         ``frame``, ``track_a``, ``track_b`` (as :func:`segtopo.topology.vertex_pairs`).
         Such a pair is undecided, like a contact under ``min_edge``: it keeps its last
-        state, so a loss counts once the cells have left the vertex (dated from the first
-        frame at the vertex) and a gain once they share an edge. A daughter's pair that
+        state, so a loss counts once the cells are seen apart in ``persistence`` frames
+        (dated from the first frame at the vertex) and a gain once they share an edge. A daughter's pair that
         starts at a vertex takes her mother's state with the other cell in the frame before
         the birth. :func:`segtopo.track.track` passes them (``TrackingResult.vertices``);
         ``benchmarks/bench_t1.py`` measured them on label images with a 1-px membrane.
@@ -258,10 +260,15 @@ def _pair_events(ever, presence, skey, scon, top, k, L, lineage):
                     loss_date)
     date = np.where(first_of_pair[starts], starts, np.minimum(date, starts))
     ends = np.append(starts[1:], n)
-    length = ends - date
-    # every change whose new state holds k frames counts; undecided runs never do. The last
-    # run of a pair, shorter than k because the observation ends, is "censored": kept only
-    # as the half of an exchange whose other half is confirmed (see _date_exchanges)
+    # every change whose new state is seen in k frames counts; undecided runs never do. Only
+    # frames that show the new state count (an edge, or the cells apart): the undecided
+    # frames of a run (at a vertex, or a contact under L) show neither state, so a loss
+    # through a vertex needs k frames with the cells apart, not k frames from its date.
+    # The last run of a pair, seen fewer than k times because the observation ends, is
+    # "censored": kept only as the half of an exchange whose other half is confirmed
+    # (see _date_exchanges)
+    seen = np.cumsum(definite != 0)
+    length = seen[ends - 1] - np.where(starts > 0, seen[starts - 1], 0)
     last_of_pair = np.append(first_of_pair[1:], True)
     confirmed = (run_state != 0) & (first_of_pair[starts] | (length >= k))
     censored = (run_state != 0) & ~confirmed & last_of_pair[ends - 1]
