@@ -403,6 +403,19 @@ def test_t1_an_edge_out_of_sight_for_a_few_frames_is_no_change_unless_others_mee
         find_t1(tracks, pairs, blink=-1)
 
 
+def test_t1_an_edge_back_in_the_last_frame_undoes_a_lone_loss():
+    ring = {(1, 2), (1, 3), (2, 4), (3, 4)}
+    on, off = ring | {(1, 4)}, ring
+    # (1, 4) apart for 2 frames (a confirmed loss), back in the last frame (unconfirmed)
+    tracks, pairs = _t1_tables([on] * 3 + [off] * 2 + [on])
+    assert len(find_t1(tracks, pairs, persistence=2)) == 0
+    assert find_t1(tracks, pairs, persistence=2, blink=0)[["frame", "kind"]].to_dict(
+        "split")["data"] == [[3, "lost"]]
+    # back later than `blink` frames: the loss stands
+    tracks, pairs = _t1_tables([on] * 3 + [off] * 3 + [on])
+    assert len(find_t1(tracks, pairs, persistence=2)) == 1
+
+
 def test_t1_min_edge_ignores_a_blinking_short_contact_and_dates_a_gain_early():
     blink = [0, 0, 1, 0, 2, 0, 0]
     tracks, pairs = _contact_tables([{(1, 2): 5, (1, 3): c} for c in blink])
