@@ -1,7 +1,7 @@
 """T1 transitions: precision and recall against the synthetic truth, from true labels and
 from raw images segmented with and without junction flicker and mitotic rounding.
 
-Run: python benchmarks/bench_t1.py [--default-only] [--seeds N]
+Run: python benchmarks/bench_t1.py [--default-only] [--seeds N] [--first-seed S] [--cache FILE]
      python benchmarks/bench_t1.py --speed TABLES [--against CHECKOUT]
 
 For 6 seeds, a synthetic proliferating movie (``synthetic.proliferating_timelapse``, 300 x 360
@@ -36,7 +36,8 @@ frames, plus the frames of the edge under VISIBLE px just before a loss or after
 * ``old_*``: the measures of the previous version of this benchmark (the truth is
   ``movie.t1`` as listed, matched within one frame of its frame), for comparison.
 
-Writes ``benchmarks/results/t1.csv`` (or ``t1_default.csv``).
+Writes ``benchmarks/results/t1.csv`` (or ``t1_default.csv``; other seeds than 0-5:
+``t1_seeds6-11.csv`` and so on).
 
 ``--speed TABLES``: the time of ``find_t1`` (defaults) on the tracks and pairs pickled in
 TABLES (made by a tracked synthetic movie of 600 x 720 px and 30 frames when absent), best of
@@ -410,8 +411,10 @@ def main(seeds=range(6), default_only=False, cache=None):
              "truth", "recall", "events",
              "old_precision", "old_precision_lenient", "true", "old_recall",
              "old_recall_within_2"]].round(3).to_string())
+    seeds = list(seeds)
+    tag = "" if seeds == list(range(6)) else f"_seeds{seeds[0]}-{seeds[-1]}"
     out = Path(__file__).resolve().parent / "results" / (
-        "t1_default.csv" if default_only else "t1.csv")
+        f"t1_default{tag}.csv" if default_only else f"t1{tag}.csv")
     write_csv(out, g.reset_index())
     print(f"({time.perf_counter() - t0:.0f} s) wrote {out}")
 
@@ -462,6 +465,9 @@ if __name__ == "__main__":
     ap.add_argument("--default-only", action="store_true",
                     help="score find_t1's defaults only (e.g. another checkout's)")
     ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seeds FIRST .. FIRST + SEEDS - 1 (6: the seeds held out while the "
+                         "rules were designed on 0-5)")
     ap.add_argument("--cache", metavar="FILE",
                     help="keep the trackings in FILE (a pickle) and read them from it")
     ap.add_argument("--speed", metavar="TABLES", help="time find_t1 against another checkout")
@@ -470,4 +476,5 @@ if __name__ == "__main__":
     if args.speed:
         speed(args.speed, args.against)
     else:
-        main(range(args.seeds), args.default_only, args.cache)
+        main(range(args.first_seed, args.first_seed + args.seeds), args.default_only,
+             args.cache)

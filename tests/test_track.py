@@ -392,28 +392,14 @@ def test_t1_an_edge_out_of_sight_for_a_few_frames_is_no_change_unless_others_mee
     # (1, 4) gone for 3 frames, nobody else meets: no change with blink >= 3
     states = [on] * 2 + [off] * 3 + [on] * 3
     tracks, pairs = _t1_tables(states)
-    assert len(find_t1(tracks, pairs, persistence=2, blink=3)) == 0
-    assert len(find_t1(tracks, pairs, persistence=2)) == 2  # the default, blink 2
-    assert len(find_t1(*_t1_tables([on] * 2 + [off] * 2 + [on] * 3), persistence=2)) == 0
+    assert len(find_t1(tracks, pairs, persistence=2)) == 0
+    assert len(find_t1(tracks, pairs, persistence=2, blink=2)) == 2
     # the same, but (2, 3) meets while (1, 4) is apart: two exchanges, all four changes
     states = [on] * 2 + [off | {(2, 3)}] * 3 + [on] * 3
     t1 = find_t1(*_t1_tables(states), persistence=2)
     assert t1["kind"].tolist() == ["lost", "gained", "gained", "lost"]
     with pytest.raises(InputError, match="blink must be a whole number of frames"):
         find_t1(tracks, pairs, blink=-1)
-
-
-def test_t1_an_edge_back_in_the_last_frame_undoes_a_lone_loss():
-    ring = {(1, 2), (1, 3), (2, 4), (3, 4)}
-    on, off = ring | {(1, 4)}, ring
-    # (1, 4) apart for 2 frames (a confirmed loss), back in the last frame (unconfirmed)
-    tracks, pairs = _t1_tables([on] * 3 + [off] * 2 + [on])
-    assert len(find_t1(tracks, pairs, persistence=2)) == 0
-    assert find_t1(tracks, pairs, persistence=2, blink=0)[["frame", "kind"]].to_dict(
-        "split")["data"] == [[3, "lost"]]
-    # back later than `blink` frames: the loss stands
-    tracks, pairs = _t1_tables([on] * 3 + [off] * 3 + [on])
-    assert len(find_t1(tracks, pairs, persistence=2)) == 1
 
 
 def test_t1_min_edge_ignores_a_blinking_short_contact_and_dates_a_gain_early():

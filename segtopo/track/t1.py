@@ -15,7 +15,7 @@ from segtopo._validate import InputError
 MIN_EDGE = 1
 _QUARTET_WINDOW = 4  # frames between the loss and the gain of one exchange, at most
 _PAIR_BLOCK = 4096  # neighbour pairs whose series are walked at once
-BLINK = 2
+BLINK = 3
 
 
 def _check_persistence(persistence) -> int:
@@ -58,10 +58,9 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         (below). After a division, the mother is represented by its daughters for this check.
     blink : int
         A lone change (not one half of an exchange) that the same pair undoes by a lone
-        change within ``blink`` frames (also one that reaches the end of the pair's
-        observation before it could be confirmed) is dropped with it: an edge that goes out of sight
+        change within ``blink`` frames is dropped with it: an edge that goes out of sight
         for a few frames while no other pair meets (the 1-px membrane of a label image
-        hides an edge under ~2 px). 0 = off; 2 (the default) chosen by
+        hides an edge under ~2 px). 0 = off; 3 (the default) chosen by
         ``benchmarks/bench_t1.py``.
     min_edge : int
         Hysteresis on the contact length (needs ``contact``): a pair has an edge from
@@ -73,10 +72,11 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         ``frame``, ``track_a``, ``track_b`` (as :func:`segtopo.topology.vertex_pairs`).
         Such a pair is undecided, like a contact under ``min_edge``: it keeps its last
         state, so a loss counts once the cells are seen apart in ``persistence`` frames
-        (dated from the first frame at the vertex) and a gain once they share an edge. A daughter's pair that
-        starts at a vertex takes her mother's state with the other cell in the frame before
-        the birth. :func:`segtopo.track.track` passes them (``TrackingResult.vertices``);
-        ``benchmarks/bench_t1.py`` measured them on label images with a 1-px membrane.
+        (dated from the first frame at the vertex) and a gain once they share an edge. A
+        daughter's pair that starts at a vertex takes her mother's state with the other
+        cell in the frame before the birth. :func:`segtopo.track.track` passes them
+        (``TrackingResult.vertices``); ``benchmarks/bench_t1.py`` measured them on label
+        images with a 1-px membrane.
 
     Returns
     -------
@@ -305,7 +305,7 @@ def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top, born, gone
     before it could hold ``persistence`` frames) is kept only when paired with a confirmed
     one: the other half of the exchange stands for the frames that were not observed.
     A lone change (no other half) undone by a lone change of the same pair within ``blink``
-    frames (confirmed, or censored) is dropped with it. ``born`` / ``gone``: first and last frame of each track id.
+    frames is dropped with it. ``born`` / ``gone``: first and last frame of each track id.
     """
     events = events.reset_index(drop=True)
     censored = events["censored"].to_numpy()
@@ -321,13 +321,10 @@ def _date_exchanges(events: pd.DataFrame, pair_frame, pair_code, top, born, gone
             ["track_a", "track_b", C.FRAME], kind="stable")
         same = (o["track_a"].to_numpy()[1:] == o["track_a"].to_numpy()[:-1]) & (
             o["track_b"].to_numpy()[1:] == o["track_b"].to_numpy()[:-1])
-        # the undoing change may reach the end of the observation unconfirmed (censored):
-        # the edge is back (or gone again), and the lone change was never seen to hold
-        # beyond it; a censored change is an event only as half of an exchange anyway
-        lone = ~o["_p"].to_numpy()
+        lone = ~o["_p"].to_numpy() & ~censored[o["_i"].to_numpy()]
         close = np.diff(o[C.FRAME].to_numpy()) <= blink
         opp = o["kind"].to_numpy()[1:] != o["kind"].to_numpy()[:-1]
-        hit = same & lone[1:] & lone[:-1] & ~censored[o["_i"].to_numpy()][:-1] & close & opp
+        hit = same & lone[1:] & lone[:-1] & close & opp
         idx = o["_i"].to_numpy()
         keep[idx[1:][hit]] = False
         keep[idx[:-1][hit]] = False
