@@ -34,6 +34,7 @@ from segtopo.segment.watershed import (
     _band_watershed,
     _block_expand,
     _block_reduce,
+    _boundary_contrast,
     _coarse_factor,
     _contrast_to_noise,
     _cores,
@@ -272,6 +273,7 @@ def _segment_image(
         edge_fragments=edge_fragments,
         lines=watershed_line,
         vertices=resolve_vertices,
+        adapt=smoothing is None,
         slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
         if seeds is None else False,
     )
@@ -288,9 +290,28 @@ def _smoothing_rel(cnr: float) -> float:
     return float(_SMOOTH_REL_NOISY + t * (_SMOOTH_REL - _SMOOTH_REL_NOISY))
 
 
+_DIM_LOW, _DIM_HIGH = 0.52, 0.58  # weakest-decile boundary / typical boundary: the ramp
+
+
+def _dim_boundaries(lab: np.ndarray, fs: np.ndarray) -> float:
+    """How dim the dimmest membranes are: the 10th percentile of the coarse boundaries'
+    contrast over their median (1 when there are too few boundaries to tell)."""
+    contrast = _boundary_contrast(lab, fs)[2]
+    typical = float(np.median(contrast)) if len(contrast) >= 20 else 0.0
+    if typical <= 0:
+        return 1.0
+    return float(np.percentile(contrast, 10)) / typical
+
+
+def _dim_ramp(dim: float) -> float:
+    """Share of the contrast-chosen smoothing kept (1) or given up for the floor (0), from
+    :func:`_dim_boundaries`: 0 at ``_DIM_LOW`` and below, 1 at ``_DIM_HIGH`` and above."""
+    return float(np.clip((dim - _DIM_LOW) / (_DIM_HIGH - _DIM_LOW), 0.0, 1.0))
+
+
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
-    vertices=False, slivers=False, merge_shape=True, puncta=False,
+    vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -299,21 +320,33 @@ def _segment(
     fn = _flatten(f, diameter)
     # coarse pass: find the cells on a grid where they are 10-20 pixels across
     k = _coarse_factor(diameter)
-    fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
-    if puncta:
-        fs = _open_lines(fs, round(_LINE_FRAC * diameter / k))
     mask_c = None if mask is None else _block_reduce(mask.view(np.uint8), k, "max") > 0
-    if seeds is not None:
-        markers = _block_reduce(_relabel_sequential(seeds), k, "max")
-    else:
-        markers = _auto_seeds(fs, h)
-    if mask_c is not None:
-        markers = np.where(mask_c, markers, 0)
-        fs = fs.copy()
-        fs[~mask_c] = float(fs.max())
-    lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
-    if seeds is None:
-        lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2, shape=merge_shape)
+
+    def coarse(sigma):
+        fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
+        if puncta:
+            fs = _open_lines(fs, round(_LINE_FRAC * diameter / k))
+        if seeds is not None:
+            markers = _block_reduce(_relabel_sequential(seeds), k, "max")
+        else:
+            markers = _auto_seeds(fs, h)
+        if mask_c is not None:
+            markers = np.where(mask_c, markers, 0)
+            fs = fs.copy()
+            fs[~mask_c] = float(fs.max())
+        lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
+        if seeds is None:
+            lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2, shape=merge_shape)
+        return lab, fs
+
+    lab, fs = coarse(sigma)
+    if adapt and seeds is None:
+        # membranes much dimmer than the typical one in places: the smoothing that suits
+        # the typical membrane erases the dim ones, and their two cells share one seed
+        t = _dim_ramp(_dim_boundaries(lab, fs))
+        low = 0.7 * k  # the floor of the coarse smoothing, in pixels
+        if t < 1 and sigma > low:
+            lab, fs = coarse(low + t * (sigma - low))
     lab = _block_expand(lab, k, shape)
     if mask is not None:
         lab = np.where(mask, lab, 0)
