@@ -15,7 +15,8 @@ Per condition and method (``segtopo``: ``segment(image)`` with its defaults;
 range, ``skimage.segmentation.watershed``; D estimated by ``estimate_cell_diameter`` for
 both), pooled over the seeds:
 
-* ``f1``: cell F1, one-to-one matches at IoU > 0.5; true cells smaller than a quarter of
+* ``f1``: cell F1, one-to-one matches at IoU > 0.5 (over the pixels of true cells: the true
+  membrane, label 0, which touching cells cover, is left out); true cells smaller than a quarter of
   the median true cell (slivers of cells outside the view, 1-3 px deep) are not scored, and
   neither is a predicted cell matching one or lying mostly on them; ``f1_edge`` /
   ``f1_inner``: the same for true cells whose centroid lies within one diameter of the
@@ -251,6 +252,13 @@ METHODS = {"segtopo": lambda image: seg.segment(image), "naive": naive}
 
 
 def _overlaps(gt, pred):
+    """Overlap counts of true and predicted cells: ``(inter, ag, ap, ap_cells)``.
+
+    ``ap_cells`` is each predicted cell's area on true cells: the true membrane (label 0)
+    is left out of the IoU, since touching cells cover it by design (otherwise a small cell
+    among 4-px membranes, covering half of its membrane, reads IoU < 0.5 however well it
+    is drawn).
+    """
     g = gt.ravel().astype(np.int64)
     p = pred.ravel().astype(np.int64)
     keep = (g > 0) & (p > 0)
@@ -259,14 +267,15 @@ def _overlaps(gt, pred):
     inter = inter.tocsr()
     ag = np.bincount(g, minlength=shape[0])
     ap = np.bincount(p, minlength=shape[1])
-    return inter.tocoo(), ag, ap
+    ap_cells = np.bincount(p[g > 0], minlength=shape[1])
+    return inter.tocoo(), ag, ap, ap_cells
 
 
 def score(pred, truth: Truth, diameter) -> dict:
     """Counts for the F1, the class measures and the CEDH of one image (see the module doc)."""
     gt = truth.labels
-    inter, ag, ap = _overlaps(gt, pred)
-    iou = inter.data / (ag[inter.row] + ap[inter.col] - inter.data)
+    inter, ag, ap, ap_cells = _overlaps(gt, pred)
+    iou = inter.data / (ag[inter.row] + ap_cells[inter.col] - inter.data)
     ok = iou > 0.5
     g_match = np.full(ag.size, -1)
     g_match[inter.row[ok]] = inter.col[ok]

@@ -100,9 +100,11 @@ def test_a_dim_stretch_of_membrane_keeps_its_two_cells(monkeypatch):
     (26-px cells, SNR 8, illumination -50 %): the weak-boundary merge used to join the two
     cells of a dim stretch (measured F1 0.827 here, every true cell scored); with the
     convex-union test it keeps them (0.912), while noise splits of one cell still merge
-    (family benchmark, README)."""
-    from segtopo.segment import watershed
+    (family benchmark, README). Measured without the dim-membrane adaptation (the test
+    below), which keeps more of them either way (0.942 here)."""
+    from segtopo.segment import frame, watershed
 
+    monkeypatch.setattr(frame, "_dim_ramp", lambda dim: 1.0)
     t = synthetic.voronoi_tissue((260, 312), cell_diameter=26, seed=1)
     image = synthetic.render_membrane(t.labels, noise=1 / 8, illumination=0.5,
                                       membrane_variation=0.5, seed=1)
@@ -135,3 +137,27 @@ def test_line_openings_remove_blobs_and_keep_lines():
     assert np.array_equal(out[10, 7:33], img[10, 7:33])
     assert out[25:28, 20:23].max() == 0.0
 
+
+
+def test_membranes_dim_in_stretches_get_less_smoothing_and_a_lower_merge_threshold(
+        monkeypatch):
+    """Membrane brightness varying +-50 % along the membranes (the family's foreign_like:
+    26-px cells, SNR 8, light falling by half): the dimmest tenth of the coarse boundaries
+    reads about half the typical contrast (0.7 with even membranes), and the dim stretches
+    keep their two cells only with less smoothing and a lower merge threshold."""
+    from segtopo.segment import frame
+
+    t = synthetic.voronoi_tissue((320, 380), cell_diameter=26, seed=3)
+    args = dict(noise=1 / 8, illumination=0.5, seed=3)
+    uneven = synthetic.render_membrane(t.labels, membrane_variation=0.5, **args)
+    even = synthetic.render_membrane(t.labels, **args)
+    dims = []
+    monkeypatch.setattr(frame, "_dim_ramp", lambda d: dims.append(d) or 1.0)
+    fixed = f1(seg.segment(uneven), t.labels)  # what the smoothing of the contrast alone gives
+    seg.segment(even)
+    monkeypatch.undo()
+    assert dims[0] < frame._DIM_LOW < frame._DIM_HIGH < dims[1], dims
+    ours = f1(seg.segment(uneven), t.labels)
+    assert ours > fixed + 0.01, (ours, fixed)
+    # the even image is left as it was: its ramp reads 1
+    assert frame._dim_ramp(dims[1]) == 1.0

@@ -291,6 +291,7 @@ def _smoothing_rel(cnr: float) -> float:
 
 
 _DIM_LOW, _DIM_HIGH = 0.52, 0.58  # weakest-decile boundary / typical boundary: the ramp
+_DIM_MERGE = 2 / 3  # the merge threshold's factor at the low end of the ramp
 
 
 def _dim_boundaries(lab: np.ndarray, fs: np.ndarray) -> float:
@@ -322,7 +323,7 @@ def _segment(
     k = _coarse_factor(diameter)
     mask_c = None if mask is None else _block_reduce(mask.view(np.uint8), k, "max") > 0
 
-    def coarse(sigma):
+    def coarse(sigma, mt=merge_threshold):
         fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
         if puncta:
             fs = _open_lines(fs, round(_LINE_FRAC * diameter / k))
@@ -336,7 +337,7 @@ def _segment(
             fs[~mask_c] = float(fs.max())
         lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
         if seeds is None:
-            lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2, shape=merge_shape)
+            lab = _merge_weak(lab, fs, mt, min_area / k**2, shape=merge_shape)
         return lab, fs
 
     lab, fs = coarse(sigma)
@@ -346,7 +347,9 @@ def _segment(
         t = _dim_ramp(_dim_boundaries(lab, fs))
         low = 0.7 * k  # the floor of the coarse smoothing, in pixels
         if t < 1 and sigma > low:
-            lab, fs = coarse(low + t * (sigma - low))
+            # ... and merging must spare them: a lower threshold (noise splits read near 0)
+            lab, fs = coarse(low + t * (sigma - low),
+                             mt=merge_threshold * (_DIM_MERGE + t * (1 - _DIM_MERGE)))
     lab = _block_expand(lab, k, shape)
     if mask is not None:
         lab = np.where(mask, lab, 0)
