@@ -41,6 +41,14 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    F1 0.891 -> 0.958). Each region merges with one partner per round, up to
    3 rounds; then regions smaller than ``min_area`` join the neighbour across
    their weakest boundary.
+   *Dim membranes*: when the dimmest tenth of these boundaries reads under 0.58 x
+   their median contrast (membranes falling to a fraction of their brightness along
+   stretches; 0.59-0.74 on every other family condition, the 21 embryo frames and the
+   wing-disc movies), steps 2-3 run again with less smoothing (down to 0.7 coarse px at
+   0.52 and below) and a merge threshold down to 2/3 of ``merge_threshold``: the
+   smoothing that suits the typical membrane erases the dim ones, and the merge joins
+   their cells (family ``foreign_like`` F1 0.977 -> 0.992; only with the default
+   ``smoothing``).
 4. *Manual corrections* (optional), applied to the coarse cells.
 5. *Fine pass* at full resolution: every cell is eroded to a core
    (``D / 24`` px, plus ``k // 2``) and only the band between cores is flooded

@@ -92,7 +92,9 @@ def segment(
         The image has dark membranes on bright cells.
     smoothing : float, optional
         Gaussian sigma of the smoothing before seeding (pixels, or microns with
-        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px).
+        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px), less
+        where the dimmest membranes are far dimmer than the typical one (step 3 of
+        the package documentation; ``merge_threshold`` is then lowered too).
     h : float
         Seed depth (h-minima) in units of the local membrane contrast: minima
         of the smoothed image less deep than ``h`` do not start a cell.
@@ -292,6 +294,7 @@ def _smoothing_rel(cnr: float) -> float:
 
 _DIM_LOW, _DIM_HIGH = 0.52, 0.58  # weakest-decile boundary / typical boundary: the ramp
 _DIM_MERGE = 2 / 3  # the merge threshold's factor at the low end of the ramp
+_DIM_FLOOR = 0.7  # ... where the coarse smoothing falls to this (coarse pixels)
 
 
 def _dim_boundaries(lab: np.ndarray, fs: np.ndarray) -> float:
@@ -345,7 +348,7 @@ def _segment(
         # membranes much dimmer than the typical one in places: the smoothing that suits
         # the typical membrane erases the dim ones, and their two cells share one seed
         t = _dim_ramp(_dim_boundaries(lab, fs))
-        low = 0.7 * k  # the floor of the coarse smoothing, in pixels
+        low = _DIM_FLOOR * k  # the floor of the coarse smoothing, in pixels
         if t < 1 and sigma > low:
             # ... and merging must spare them: a lower threshold (noise splits read near 0)
             lab, fs = coarse(low + t * (sigma - low),
