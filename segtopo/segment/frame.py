@@ -250,11 +250,12 @@ def _segment_image(
         )
     diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
     diameter = float(max(diameter, 3.0))
+    fn = _flat_crop(f, diameter)
+    width = _membrane_width(f, diameter, fn)  # also widens the fine pass's ridge map
     if smoothing is None:
-        fn = _flat_crop(f, diameter)
         sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter, fn))
         # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
-        room = (diameter / _TOTAL_REL) ** 2 - _membrane_width(f, diameter, fn) ** 2
+        room = (diameter / _TOTAL_REL) ** 2 - width**2
         sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing
@@ -276,6 +277,7 @@ def _segment_image(
         lines=watershed_line,
         vertices=resolve_vertices,
         adapt=smoothing is None,
+        width=width,
         slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
         if seeds is None else False,
     )
@@ -315,7 +317,7 @@ def _dim_ramp(dim: float) -> float:
 
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
-    vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False,
+    vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False, width=0.0,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -357,7 +359,7 @@ def _segment(
     if mask is not None:
         lab = np.where(mask, lab, 0)
     # fine pass: re-draw every boundary at full resolution, on a lightly smoothed image
-    g = _ridge_map(fn, diameter)
+    g = _ridge_map(fn, diameter, width)
     r = max(1, round(diameter / _FINE_REL)) + k // 2
     cores = _cores(lab, r)
     lab = _band_watershed(g, _restore_vanished(lab, cores), mask)

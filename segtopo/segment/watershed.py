@@ -149,7 +149,10 @@ def _auto_seeds(fs: np.ndarray, h: float) -> np.ndarray:
     return seeds.astype(np.int32, copy=False)
 
 
-def _ridge_map(fn: np.ndarray, diameter: float) -> np.ndarray:
+_RIDGE_WIDTH_SLACK = 1.6  # px of membrane width (sigma) the fine pass's centre ignores
+
+
+def _ridge_map(fn: np.ndarray, diameter: float, width: float = 0.0) -> np.ndarray:
     """Membrane ridge map of the fine pass: a scale-matched difference of Gaussians.
 
     The membrane smoothed at ``diameter / 18`` (about the width of a blurred 1-px
@@ -157,9 +160,19 @@ def _ridge_map(fn: np.ndarray, diameter: float) -> np.ndarray:
     surround removes what a plain blur keeps: the different cytoplasm levels of
     neighbouring cells (which shift a boundary towards the darker cell) and the halo
     of the bright four-cell vertices; what is left peaks on the membrane centreline.
+    A membrane wider than that (``width``, the Gaussian sigma of its profile from
+    :func:`_membrane_width`) widens both, centre to ``sqrt(width**2 - 1.6**2)`` when that
+    is larger, surround in proportion: a centre far narrower than a blurred membrane
+    follows the noise along its flat top (family benchmark, PSF sigma 3 px on 20-px
+    cells: F1 0.984 -> 0.991; the embryo frames, 1.85 px, are left as they were).
     """
-    g = _blur(fn, max(0.7, diameter / _RIDGE_REL))
-    g -= _blur(fn, max(1.5, diameter / _SURROUND_REL))
+    centre = max(0.7, diameter / _RIDGE_REL)
+    surround = max(1.5, diameter / _SURROUND_REL)
+    wide = np.sqrt(max(width**2 - _RIDGE_WIDTH_SLACK**2, 0.0))
+    if wide > centre:
+        centre, surround = wide, surround * wide / centre
+    g = _blur(fn, centre)
+    g -= _blur(fn, surround)
     return g
 
 
