@@ -158,6 +158,24 @@ def test_membranes_dim_in_stretches_get_less_smoothing_and_a_lower_merge_thresho
     monkeypatch.undo()
     assert dims[0] < frame._DIM_LOW < frame._DIM_HIGH < dims[1], dims
     ours = f1(seg.segment(uneven), t.labels)
-    assert ours > fixed + 0.01, (ours, fixed)
+    assert ours > fixed + 0.01, (ours, fixed)  # 0.958 vs 0.941 observed
     # the even image is left as it was: its ramp reads 1
     assert frame._dim_ramp(dims[1]) == 1.0
+
+
+def test_a_blurred_membrane_widens_the_fine_ridge_map(monkeypatch):
+    """PSF sigma 3 px on 20-px cells: a fine-pass centre of D / 18 (1.1 px) is far narrower
+    than the membrane (2.5 px measured) and its boundaries follow the noise along the
+    membrane's flat top; widened to sqrt(w^2 - 1.6^2) they keep to the centreline. A
+    membrane of 1.85 px or less (the embryo frames, every PSF of 1 px) keeps the old map."""
+    from segtopo.segment import watershed
+
+    t = synthetic.voronoi_tissue((240, 280), cell_diameter=20, seed=4)
+    image = synthetic.render_membrane(t.labels, blur_sigma=3.0, seed=4)
+    ours = f1(seg.segment(image), t.labels)
+    monkeypatch.setattr(watershed, "_RIDGE_WIDTH_SLACK", 1e3)  # never widened
+    narrow = f1(seg.segment(image), t.labels)
+    assert ours > narrow + 0.005, (ours, narrow)  # 0.957 vs 0.947 observed
+    fn = np.random.default_rng(0).standard_normal((64, 64)).astype(np.float32)
+    np.testing.assert_array_equal(watershed._ridge_map(fn, 22.0, 1.85),
+                                  watershed._ridge_map(fn, 22.0))

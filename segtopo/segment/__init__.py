@@ -60,7 +60,10 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    boundary off the centreline towards the darker cell (measured on synthetic
    tissues at ``D = 20``, edge fragments kept: qualifying interior cells with a
    wrong class drop from 6.8 % to 5.7 %; on the embryo frames the CEDH L1
-   drops from 0.057 / 0.041 to 0.041 / 0.034).
+   drops from 0.057 / 0.041 to 0.041 / 0.034). A membrane whose measured width
+   (Gaussian sigma of its profile) exceeds 1.6 px widens the centre to
+   ``sqrt(width**2 - 1.6**2)`` and the surround in proportion (PSF sigma 3 px on 20-px
+   cells: F1 0.984 -> 0.991; the embryo's 1.85 px leaves its map as it was).
 6. *Edge slivers*: a cell whose centre lies outside the field of view shows as a strip
    2 px to ``D / 4`` deep between a membrane and the image edge, too thin for a seed, so
    step 2 gives it to the cell across the membrane. Where the ridge map has a ridge in
