@@ -41,6 +41,14 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    F1 0.891 -> 0.958). Each region merges with one partner per round, up to
    3 rounds; then regions smaller than ``min_area`` join the neighbour across
    their weakest boundary.
+   *Dim membranes*: when the dimmest tenth of these boundaries reads under 0.58 x
+   their median contrast (membranes falling to a fraction of their brightness along
+   stretches; 0.59-0.74 on every other family condition, the 21 embryo frames and the
+   wing-disc movies), steps 2-3 run again with less smoothing (down to 0.7 coarse px at
+   0.52 and below) and a merge threshold down to 2/3 of ``merge_threshold``: the
+   smoothing that suits the typical membrane erases the dim ones, and the merge joins
+   their cells (family ``foreign_like`` F1 0.977 -> 0.992; only with the default
+   ``smoothing``).
 4. *Manual corrections* (optional), applied to the coarse cells.
 5. *Fine pass* at full resolution: every cell is eroded to a core
    (``D / 24`` px, plus ``k // 2``) and only the band between cores is flooded
@@ -52,7 +60,10 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    boundary off the centreline towards the darker cell (measured on synthetic
    tissues at ``D = 20``, edge fragments kept: qualifying interior cells with a
    wrong class drop from 6.8 % to 5.7 %; on the embryo frames the CEDH L1
-   drops from 0.057 / 0.041 to 0.041 / 0.034).
+   drops from 0.057 / 0.041 to 0.041 / 0.034). A membrane whose measured width
+   (Gaussian sigma of its profile) exceeds 1.6 px widens the centre to
+   ``sqrt(width**2 - 1.6**2)`` and the surround in proportion (PSF sigma 3 px on 20-px
+   cells: F1 0.984 -> 0.991; the embryo's 1.85 px leaves its map as it was).
 6. *Edge slivers*: a cell whose centre lies outside the field of view shows as a strip
    2 px to ``D / 4`` deep between a membrane and the image edge, too thin for a seed, so
    step 2 gives it to the cell across the membrane. Where the ridge map has a ridge in

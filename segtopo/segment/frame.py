@@ -34,6 +34,7 @@ from segtopo.segment.watershed import (
     _band_watershed,
     _block_expand,
     _block_reduce,
+    _boundary_contrast,
     _coarse_factor,
     _contrast_to_noise,
     _cores,
@@ -91,7 +92,9 @@ def segment(
         The image has dark membranes on bright cells.
     smoothing : float, optional
         Gaussian sigma of the smoothing before seeding (pixels, or microns with
-        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px).
+        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px), less
+        where the dimmest membranes are far dimmer than the typical one (step 3 of
+        the package documentation; ``merge_threshold`` is then lowered too).
     h : float
         Seed depth (h-minima) in units of the local membrane contrast: minima
         of the smoothed image less deep than ``h`` do not start a cell.
@@ -247,11 +250,12 @@ def _segment_image(
         )
     diameter = cell_diameter if cell_diameter is not None else estimate_cell_diameter(f)
     diameter = float(max(diameter, 3.0))
+    fn = _flat_crop(f, diameter)
+    width = _membrane_width(f, diameter, fn)  # also widens the fine pass's ridge map
     if smoothing is None:
-        fn = _flat_crop(f, diameter)
         sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter, fn))
         # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
-        room = (diameter / _TOTAL_REL) ** 2 - _membrane_width(f, diameter, fn) ** 2
+        room = (diameter / _TOTAL_REL) ** 2 - width**2
         sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing
@@ -272,6 +276,8 @@ def _segment_image(
         edge_fragments=edge_fragments,
         lines=watershed_line,
         vertices=resolve_vertices,
+        adapt=smoothing is None,
+        width=width,
         slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
         if seeds is None else False,
     )
@@ -288,9 +294,30 @@ def _smoothing_rel(cnr: float) -> float:
     return float(_SMOOTH_REL_NOISY + t * (_SMOOTH_REL - _SMOOTH_REL_NOISY))
 
 
+_DIM_LOW, _DIM_HIGH = 0.52, 0.58  # weakest-decile boundary / typical boundary: the ramp
+_DIM_MERGE = 2 / 3  # the merge threshold's factor at the low end of the ramp
+_DIM_FLOOR = 0.7  # ... where the coarse smoothing falls to this (coarse pixels)
+
+
+def _dim_boundaries(lab: np.ndarray, fs: np.ndarray) -> float:
+    """How dim the dimmest membranes are: the 10th percentile of the coarse boundaries'
+    contrast over their median (1 when there are too few boundaries to tell)."""
+    contrast = _boundary_contrast(lab, fs)[2]
+    typical = float(np.median(contrast)) if len(contrast) >= 20 else 0.0
+    if typical <= 0:
+        return 1.0
+    return float(np.percentile(contrast, 10)) / typical
+
+
+def _dim_ramp(dim: float) -> float:
+    """Share of the contrast-chosen smoothing kept (1) or given up for the floor (0), from
+    :func:`_dim_boundaries`: 0 at ``_DIM_LOW`` and below, 1 at ``_DIM_HIGH`` and above."""
+    return float(np.clip((dim - _DIM_LOW) / (_DIM_HIGH - _DIM_LOW), 0.0, 1.0))
+
+
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
-    vertices=False, slivers=False, merge_shape=True, puncta=False,
+    vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False, width=0.0,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -299,26 +326,40 @@ def _segment(
     fn = _flatten(f, diameter)
     # coarse pass: find the cells on a grid where they are 10-20 pixels across
     k = _coarse_factor(diameter)
-    fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
-    if puncta:
-        fs = _open_lines(fs, round(_LINE_FRAC * diameter / k))
     mask_c = None if mask is None else _block_reduce(mask.view(np.uint8), k, "max") > 0
-    if seeds is not None:
-        markers = _block_reduce(_relabel_sequential(seeds), k, "max")
-    else:
-        markers = _auto_seeds(fs, h)
-    if mask_c is not None:
-        markers = np.where(mask_c, markers, 0)
-        fs = fs.copy()
-        fs[~mask_c] = float(fs.max())
-    lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
-    if seeds is None:
-        lab = _merge_weak(lab, fs, merge_threshold, min_area / k**2, shape=merge_shape)
+
+    def coarse(sigma, mt=merge_threshold):
+        fs = _blur(_block_reduce(fn, k), max(0.7, sigma / k))
+        if puncta:
+            fs = _open_lines(fs, round(_LINE_FRAC * diameter / k))
+        if seeds is not None:
+            markers = _block_reduce(_relabel_sequential(seeds), k, "max")
+        else:
+            markers = _auto_seeds(fs, h)
+        if mask_c is not None:
+            markers = np.where(mask_c, markers, 0)
+            fs = fs.copy()
+            fs[~mask_c] = float(fs.max())
+        lab = watershed(fs, markers, mask=mask_c).astype(np.int32, copy=False)
+        if seeds is None:
+            lab = _merge_weak(lab, fs, mt, min_area / k**2, shape=merge_shape)
+        return lab, fs
+
+    lab, fs = coarse(sigma)
+    if adapt and seeds is None:
+        # membranes much dimmer than the typical one in places: the smoothing that suits
+        # the typical membrane erases the dim ones, and their two cells share one seed
+        t = _dim_ramp(_dim_boundaries(lab, fs))
+        low = _DIM_FLOOR * k  # the floor of the coarse smoothing, in pixels
+        if t < 1 and sigma > low:
+            # ... and merging must spare them: a lower threshold (noise splits read near 0)
+            lab, fs = coarse(low + t * (sigma - low),
+                             mt=merge_threshold * (_DIM_MERGE + t * (1 - _DIM_MERGE)))
     lab = _block_expand(lab, k, shape)
     if mask is not None:
         lab = np.where(mask, lab, 0)
     # fine pass: re-draw every boundary at full resolution, on a lightly smoothed image
-    g = _ridge_map(fn, diameter)
+    g = _ridge_map(fn, diameter, width)
     r = max(1, round(diameter / _FINE_REL)) + k // 2
     cores = _cores(lab, r)
     lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
