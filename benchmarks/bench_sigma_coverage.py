@@ -1,12 +1,15 @@
 """Coverage of lambda: is the fitted exponent within 2 standard errors of the truth?
 
 Run: python benchmarks/bench_sigma_coverage.py [--no-images] [--few] [--rounding-flicker]
-[--no-temporal]
+[--no-temporal] [--lookback K]
 
 ``--rounding-flicker``: the movies with mitotic rounding (``mitotic_rounding=(1.4, 2, 3)``)
 and junction flicker (gain in [0.4, 1] per junction and frame, 6 % faded to a tenth), as
 real movies show them; ``--no-temporal`` segments them frame by frame (the baseline of the
-temporal layer of ``segment_stack``).
+temporal layer of ``segment_stack``). ``--lookback K`` takes each cell's class K frames
+before the next one (``stats.sigma_table(lookback=K)``; default 1, the mother's last frame):
+a mother that rounds up over her last frames is measured before she did (with the movies'
+rounding of 3 frames, K = 4).
 
 For 10 seeds, a synthetic proliferating movie (``synthetic.proliferating_timelapse``, 300 x 360
 px, 12 frames, sigma_n = 0.002 exp(0.4 n) per frame) is tracked (from its ground-truth labels,
@@ -38,15 +41,15 @@ from segtopo._atomic import write_csv
 from segtopo.track import track
 
 
-def fit(tracks, divisions):
-    return stats.fit_sigma(stats.sigma_table(tracks, divisions))
+def fit(tracks, divisions, lookback=1):
+    return stats.fit_sigma(stats.sigma_table(tracks, divisions, lookback=lookback))
 
 
 ROUNDING = (1.4, 2.0, 3.0)
 FLICKER = {"junction_gain": (0.4, 1.0), "junction_fade": 0.06}
 
 
-def main(images=True, seeds=range(10), real=False, temporal=True):
+def main(images=True, seeds=range(10), real=False, temporal=True, lookback=1):
     rows = []
     t0 = time.perf_counter()
     extra = {"mitotic_rounding": ROUNDING, **FLICKER} if real else {}
@@ -66,7 +69,7 @@ def main(images=True, seeds=range(10), real=False, temporal=True):
                             division_evidence="persistence")
             sources["tracked_images"] = (res_img.tracks, res_img.divisions)
         for name, (tr, dv) in sources.items():
-            f = fit(tr, dv)
+            f = fit(tr, dv, lookback)
             rows.append({"seed": seed, "source": name, "lambda_true": lam, "lambda": f["lambda"],
                          "lambda_se": f["lambda_se"], "divisions": f["n_divisions"],
                          "z": (f["lambda"] - lam) / f["lambda_se"],
@@ -79,7 +82,7 @@ def main(images=True, seeds=range(10), real=False, temporal=True):
               f"divisions per movie {g['divisions'].mean():.0f}")
     print(f"({time.perf_counter() - t0:.0f} s)")
     name = "sigma_coverage" + ("_rounding_flicker" if real else "") + (
-        "" if temporal else "_frame_by_frame")
+        "" if temporal else "_frame_by_frame") + (f"_lookback{lookback}" if lookback != 1 else "")
     out = Path(__file__).resolve().parent / "results" / f"{name}.csv"
     write_csv(out, table)
     print(f"wrote {out}")
@@ -123,5 +126,6 @@ if __name__ == "__main__":
     if "--few" in sys.argv:
         few()
     else:
+        look = int(sys.argv[sys.argv.index("--lookback") + 1]) if "--lookback" in sys.argv else 1
         main(images="--no-images" not in sys.argv, real="--rounding-flicker" in sys.argv,
-             temporal="--no-temporal" not in sys.argv)
+             temporal="--no-temporal" not in sys.argv, lookback=look)

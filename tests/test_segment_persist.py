@@ -106,3 +106,46 @@ def test_daughters_of_a_grown_mother_stay_apart_when_their_junction_fades_next(t
     assert len(set(_cells_at(mended[1], (pa, pb)))) == 1
     ca, cb = _cells_at(mended[2], (pa, pb))
     assert ca != cb and ca > 0 and cb > 0
+
+
+def _boundaries(lab):
+    """A ridge map with the membranes of ``lab`` only (1 on its cells' boundaries)."""
+    edge = np.zeros(lab.shape, bool)
+    edge[:, 1:] |= lab[:, 1:] != lab[:, :-1]
+    edge[1:, :] |= lab[1:, :] != lab[:-1, :]
+    return edge.astype(np.float32)
+
+
+@pytest.mark.parametrize("whole", [True, False])
+def test_a_daughter_merged_with_a_neighbour_in_her_first_frame_is_split_back(tissue, whole):
+    # frame 0: a mother (cells a and c as one); frame 1: her daughters a and c, a merged
+    # with her neighbour b and no trace of their junction on the ridge map; frame 2: all
+    # apart. The mother lies only half in the merged cell (the frame before does not hold
+    # two cells in it) but b, an ordinary cell, lies wholly in it: split along the next
+    # frame's cells. Control: no ordinary cell wholly inside (b was one cell with another
+    # neighbour d in the frame before): it is left as it is
+    from segtopo.segment.persist import _mend
+
+    a, c = _inner_pair(tissue)
+    near = np.unique(tissue[ndi.binary_dilation(tissue == a) & (tissue != a) & (tissue != c)])
+    area = np.bincount(tissue.ravel())
+    b = int(near[np.argmin(area[near])])  # a's smallest other neighbour: an ordinary cell
+    assert area[b] < 1.5 * np.median(area[1:])
+    mother = np.where(tissue == c, a, tissue)
+    merged = np.where(tissue == b, a, tissue)
+    before = mother.copy()
+    if not whole:  # b one cell with another of its neighbours in the frame before
+        d = np.unique(tissue[ndi.binary_dilation(tissue == b)])
+        d = int(d[~np.isin(d, [a, b, c])][0])
+        before[tissue == d] = b
+    lab, merges, splits = _mend(merged, before, tissue, (_boundaries(merged), 2, False))
+    pa, pb, pc = _centres(tissue, (a, b, c))
+    ca, cb, cc = _cells_at(lab, (pa, pb, pc))
+    if not whole:
+        assert splits == 0 and ca == cb
+        return
+    assert splits == 1 and merges == 0
+    assert len({ca, cb, cc}) == 3
+    for cell, true in ((ca, a), (cb, b)):
+        got, want = lab == cell, tissue == true
+        assert (got & want).sum() / (got | want).sum() > 0.9

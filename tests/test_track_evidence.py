@@ -135,3 +135,22 @@ def test_persistence_rejects_a_mother_shaped_like_two_cells_that_grew_in_one_fra
     steady = tracks.copy()
     steady.loc[(steady["track_id"] == 1) & (steady["frame"] == 0), "area"] = 600
     assert division_evidence(steady, divisions, evidence="persistence")["confirmed"].iloc[0]
+
+
+@pytest.mark.parametrize("grows, confirmed", [(True, True), (False, False)])
+def test_a_daughter_lost_into_a_neighbour_that_grew_counts_as_seen(grows, confirmed):
+    # persistence evidence: daughter 2 is gone the frame after the division; her neighbour
+    # 10 (not her sister) took her area, so the segmentation merged them and the division
+    # stands; a daughter that only vanishes (nobody grew) is not seen (control)
+    tracks, divisions = _movie(800, n_frames=4, split=2)
+    gone = (tracks["frame"] == 3) & (tracks["track_id"] == 2)
+    tracks = tracks[~gone].copy()
+    if grows:
+        tracks.loc[(tracks["frame"] == 3) & (tracks["track_id"] == 10), "area"] = 800
+    pairs = pd.DataFrame({"frame": [2, 2, 3], "track_a": [2, 2, 3], "track_b": [3, 10, 10],
+                          "contact": [20, 15, 5]})
+    d = division_evidence(tracks, divisions, pairs, evidence="persistence")
+    assert not d["merged_back"].iloc[0]
+    assert d["confirmed"].iloc[0] == confirmed
+    # without the neighbour pairs nothing says where she went
+    assert not division_evidence(tracks, divisions, evidence="persistence")["confirmed"].iloc[0]

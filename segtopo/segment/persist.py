@@ -38,6 +38,11 @@ _RIDGE_SEEN = 0.45  # a boundary with this much of the membranes' ridge (over th
 # membrane this bright on the ridge map are daughters, not a one-frame membrane
 _KEEP_SEEN = 0.6
 _GROWN = 1.5
+# a cell the next frame parts that the previous frame covers with two or more cells (each
+# >= _MIN_SHARE of it, together >= _COVER), one of them an ordinary cell (< _GROWN x the
+# median area) lying >= _NB_INSIDE in it: a daughter merged with a neighbour in her first
+# frame (her mother lay only partly in the cell, her sister holding the rest)
+_NB_INSIDE = 0.8
 
 
 class _Overlap:
@@ -58,15 +63,15 @@ class _Overlap:
         self.area_c = np.bincount(lab.ravel(), minlength=top_c)
         self.area_o = np.bincount(other.ravel(), minlength=top_o)
 
-    def held(self) -> dict:
+    def held(self, within: float = _HELD) -> dict:
         """Per cell of ``lab``: the cells of ``other`` lying mostly in it, when they fill it.
 
         ``{cell: sorted array of other cells}`` for the cells that hold two or more cells
-        of ``other`` (each >= ``_HELD`` of its part in view inside the cell, and >=
+        of ``other`` (each >= ``within`` of its part in view inside the cell, and >=
         ``_MIN_SHARE`` of the cell) covering together >= ``_COVER`` of it.
         """
         c, o, n = self.c, self.o, self.n
-        inside = n >= _HELD * self.area_o[o]
+        inside = n >= within * self.area_o[o]
         cover = np.bincount(c[inside], weights=n[inside], minlength=self.area_c.size)
         ok = inside & (n >= _MIN_SHARE * self.area_c[c])
         c, o, n = c[ok], o[ok], n[ok]
@@ -124,13 +129,20 @@ def _split_faded(lab, before, after, ob, oa, ridge):
 
     ``before`` / ``after``: the previous / next frame's labels moved onto ``lab``, ``ob``
     / ``oa`` their :class:`_Overlap` with it. A cell is split when it holds two or more
-    cells of the next frame and of the previous frame too (seeded by the previous cells'
-    cores), or its image shows a ridge along the boundary the next frame draws through
-    it: the ridge map there (its 3 x 3 maximum, for a boundary a pixel off)
-    averages >= ``_RIDGE_SEEN`` of the way from the cells' interior to their membranes
-    (seeded by the next cells' cores). A dividing mother shows no membrane where its
-    daughters will part. Returns the labels (a copy when a cell was split) and the number
-    of cells split.
+    cells of the next frame and
+
+    * of the previous frame too (seeded by the previous cells' cores), or
+    * the previous frame covers it with two or more cells, each >= ``_MIN_SHARE`` of it,
+      one an ordinary cell lying >= ``_NB_INSIDE`` in it (:func:`_daughter_and_neighbour`:
+      a daughter merged with a neighbour in her first frame; seeded by the next cells'
+      cores), or
+    * its image shows a ridge along the boundary the next frame draws through it: the
+      ridge map there (its 3 x 3 maximum, for a boundary a pixel off) averages >=
+      ``_RIDGE_SEEN`` of the way from the cells' interior to their membranes (seeded by
+      the next cells' cores). A dividing mother shows no membrane where its daughters
+      will part.
+
+    Returns the labels (a copy when a cell was split) and the number of cells split.
     """
     from skimage.segmentation import watershed
 
@@ -138,6 +150,7 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     if not next_held:
         return lab, 0
     prev_held = {c: v for c, v in ob.held().items() if c in next_held}
+    loose = _daughter_and_neighbour(ob, set(next_held) - set(prev_held))
     g, r, lines = ridge
     membrane, inside = _ridge_levels(lab, g, r)
     boxes = ndi.find_objects(lab)
@@ -158,6 +171,8 @@ def _split_faded(lab, before, after, ob, oa, ridge):
         cm = lab[sl] == c
         if c in prev_held:
             held, source = prev_held[c], before[sl]
+        elif c in loose:
+            held, source = next_held[c], after[sl]
         else:
             held, source = next_held[c], after[sl]
             part_of = np.where(cm & np.isin(source, held), source, 0)
@@ -186,6 +201,27 @@ def _split_faded(lab, before, after, ob, oa, ridge):
             w[cm & (_add_lines(mine) == 0)] = 0
         n_split += 1
     return (out, n_split) if n_split else (lab, 0)
+
+
+def _daughter_and_neighbour(ob: _Overlap, cells) -> set:
+    """The ``cells`` of this frame that hold a daughter and a neighbour (previous frame).
+
+    ``ob``: the :class:`_Overlap` with the previous frame. The previous frame covers the
+    cell with two or more cells (each >= ``_MIN_SHARE`` of it, together >= ``_COVER``,
+    not necessarily inside it), one of them an ordinary cell (< ``_GROWN`` x the median
+    area) lying >= ``_NB_INSIDE`` in it: the neighbour, wholly taken in, beside a part of
+    the mother, whose other part went to the sister. (A rounding mother that grew over
+    her neighbours holds most of her own previous self, which is not ordinary-sized.)
+    """
+    cover = {c for c in ob.held(0.0) if c in cells}
+    if not cover:
+        return set()
+    area_b = ob.area_o
+    ordinary = area_b < _GROWN * np.median(area_b[1:][area_b[1:] > 0])
+    whole = np.zeros(ob.area_c.size, bool)
+    whole[ob.c[(ob.n >= _NB_INSIDE * area_b[ob.o]) & ordinary[ob.o]
+               & (ob.n >= _MIN_SHARE * ob.area_c[ob.c])]] = True
+    return {c for c in cover if whole[c]}
 
 
 def _merge_flashes(lab, ob, oa, ridge):

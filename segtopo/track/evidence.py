@@ -22,8 +22,9 @@ the movie shows of it:
   min_enlargement``) that did not double in her last frame (a track that doubles at
   once took a neighbour in: two cells merged); with ``evidence="persistence"`` both
   daughters seen in the ``persistence`` frames from the division on (as far as the movie
-  goes; a daughter that divides in turn or leaves the view at the image edge counts as
-  seen) and a mother not shaped like two merged cells (circularity < 0.65 and grown >= 1.3 x
+  goes; a daughter that divides in turn, leaves the view at the image edge, or is lost
+  into a neighbour other than her sister that grew by half her area (the segmentation
+  merged them; needs ``pairs``) counts as seen) and a mother not shaped like two merged cells (circularity < 0.65 and grown >= 1.3 x
   in her last frame) instead, for movies whose cells do not round up (such as the
   synthetic ones). With ``evidence="auto"`` (the
   default) the movie decides: mitotic evidence when at least one interior mother of the
@@ -147,6 +148,15 @@ def division_evidence(tracks: pd.DataFrame, divisions: pd.DataFrame,
         merged |= inside & lone & (np.maximum(a, b) >= MERGE_BACK_SHARE * both0) & grew
         there_a = (a > 0) | (end_a < f + k)
         there_b = (b > 0) | (end_b < f + k)
+        if pairs is not None and len(pairs):
+            # a daughter lost into a neighbour other than her sister (the segmentation
+            # merged them) was not a flicker of the mother: she counts as seen
+            prev_a = np.nan_to_num(lookup(da, f + k - 1)) if k > 1 else a0
+            prev_b = np.nan_to_num(lookup(db, f + k - 1)) if k > 1 else b0
+            lost_a = inside & ~there_a & (prev_a > 0) & (b > 0)
+            lost_b = inside & ~there_b & (prev_b > 0) & (a > 0)
+            there_a |= _absorbed(pairs, area, da, db, f + k - 1, prev_a, lost_a)
+            there_b |= _absorbed(pairs, area, db, da, f + k - 1, prev_b, lost_b)
         counting &= inside & there_a & there_b
         seen += counting
     window = np.minimum(int(persistence), last - f + 1)  # frames the movie has to show
@@ -204,6 +214,32 @@ def _two_cells(tracks, mother, f, m1, m2) -> np.ndarray:
         grown = m1 / m2
     return (np.nan_to_num(circ, nan=1.0) < TWO_CELLS[0]) & (np.nan_to_num(grown, nan=0.0)
                                                             >= TWO_CELLS[1])
+
+
+def _absorbed(pairs, area, tid, sister, frame, size, which) -> np.ndarray:
+    """Daughters ``tid`` (where ``which``) whose area a neighbour took in the next frame.
+
+    A neighbour of the daughter in ``frame`` (from ``pairs``), other than her ``sister``,
+    grew by at least ``GROW_SHARE`` of her area (``size``) from ``frame`` to ``frame + 1``.
+    """
+    out = np.zeros(len(tid), bool)
+    idx = np.flatnonzero(which)
+    if not idx.size:
+        return out
+    q = pd.DataFrame({"i": idx, C.FRAME: np.asarray(frame)[idx], "t": tid[idx],
+                      "sister": sister[idx]})
+    nb = pd.concat([pairs[[C.FRAME, "track_a", "track_b"]].set_axis([C.FRAME, "t", "u"], axis=1),
+                    pairs[[C.FRAME, "track_b", "track_a"]].set_axis([C.FRAME, "t", "u"], axis=1)])
+    m = q.merge(nb, on=[C.FRAME, "t"])
+    m = m[m["u"] != m["sister"]]
+    if not len(m):
+        return out
+    u, fr = m["u"].to_numpy(np.int64), m[C.FRAME].to_numpy(np.int64)
+    grew = np.nan_to_num(_at(area, u, fr + 1)) - np.nan_to_num(_at(area, u, fr))
+    i = m["i"].to_numpy()
+    ok = (grew >= GROW_SHARE * np.asarray(size)[i]) & np.isfinite(_at(area, u, fr + 1))
+    out[i[ok]] = True
+    return out
 
 
 def _by_cell(tracks: pd.DataFrame, column: str) -> pd.Series:
