@@ -1,6 +1,6 @@
 """Why divisions are missed or false on the rounding + flicker movies: counts by cause.
 
-Run: python benchmarks/bench_division_causes.py [n_seeds]  (default 10, about 3 minutes)
+Run: python benchmarks/bench_division_causes.py [n_seeds]  (default 10, 3-6 minutes)
 
 The movies of ``bench_track_accuracy.py --rounding --flicker`` (300 x 360 px, 10 frames,
 mitotic rounding (1.4, 2, 3), junction gain in [0.4, 1], 6 % of the junctions faded) are
