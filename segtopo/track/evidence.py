@@ -24,9 +24,9 @@ the movie shows of it:
   daughters seen in the ``persistence`` frames from the division on (as far as the movie
   goes; a daughter that divides in turn, leaves the view at the image edge, or is lost
   into a neighbour other than her sister that grew by half her area (the segmentation
-  merged them; needs ``pairs``) counts as seen) and a mother not shaped like two merged cells (circularity < 0.65 and grown >= 1.3 x
-  in her last frame) instead, for movies whose cells do not round up (such as the
-  synthetic ones). With ``evidence="auto"`` (the
+  merged them; needs ``pairs``) counts as seen) and a mother not shaped like two merged
+  cells (circularity < 0.65 and grown >= 1.3 x in her last frame) instead, for movies
+  whose cells do not round up (such as the synthetic ones). With ``evidence="auto"`` (the
   default) the movie decides: mitotic evidence when at least one interior mother of the
   movie is enlarged (the images show rounding), persistence when none is (a movie whose
   cells never round up would otherwise confirm no division at all).
