@@ -224,7 +224,8 @@ def test_figures_drawn_on_the_workers_are_the_serial_bytes(movie, serial, tmp_pa
     stack = pipeline.plan_batch(scene).stacks[0]
     for n in expected:
         (folder / n).unlink()
-    for p in ((pool.submit, 4), (pool.submit, 6), None):  # 2 and 3 parts of the pictures
+    for p in ((pool.submit, 2 * F.IN_FLIGHT), (pool.submit, 3 * F.IN_FLIGHT), None):
+        # 2 and 3 parts of the pictures (one per worker), then the serial figures
         assert _run_figures(stack, folder, {}, pool=p) == ["overlay.png", "timelapse.gif"]
         assert {n: (folder / n).read_bytes() for n in expected} == expected
 
@@ -247,3 +248,43 @@ def test_planning_one_movie_leaves_scipy_stats_to_the_work(movie):
     with batch._importing_beside(["scipy.stats", "no_such_module_segtopo"]):
         pass
     assert "scipy.stats" in sys.modules
+
+
+def test_figures_are_drawn_while_the_last_tables_are_made(movie, tmp_path, monkeypatch):
+    """Frame-parallel: the figures stage starts right after tracking, in a thread beside
+    sigma_n, a_n and the CEDH (its parts on the workers), and still gives the serial bytes."""
+    import shutil
+    import threading
+
+    from segtopo.pipeline import runners as R
+
+    stages = ["segment", "topology", "cedh", "track", "sigma", "a_n", "figures"]
+    assert R._stage_order(stages, True) == ["segment", "topology", "track", "figures",
+                                            "sigma", "a_n", "cedh"]
+    assert R._stage_order(stages, False) == stages
+    shutil.copytree(movie.parent, tmp_path / "in")
+    scene = tmp_path / "in" / "scene.toml"
+    scene.write_text(scene.read_text().replace('skip = ["figures"]', ""))
+    assert main(["run", str(scene), "-o", str(tmp_path / "one"), "--workers", "1",
+                 "--quiet"]) == 0
+    started = []  # (stage, the thread it ran in), in the order the stages started
+    runners = dict(R._RUNNERS)
+
+    def watched(stage):
+        def run(*a, **kw):
+            started.append((stage, threading.current_thread().name))
+            return runners[stage](*a, **kw)
+        return run
+
+    for stage in ("track", "figures", "sigma", "a_n", "cedh"):
+        monkeypatch.setitem(R._RUNNERS, stage, watched(stage))
+    assert main(["run", str(scene), "-o", str(tmp_path / "two"), "--workers", "2",
+                 "--quiet"]) == 0
+    order = [stage for stage, _ in started]
+    assert order == ["track", "figures", "sigma", "a_n", "cedh"]
+    threads = dict(started)
+    assert threads["figures"].startswith("segtopo-figures")
+    assert all(threads[s] == "MainThread" for s in ("sigma", "a_n", "cedh"))
+    one, two = D.result_files(tmp_path / "one"), D.result_files(tmp_path / "two")
+    assert any(k.endswith("timelapse.gif") for k in one) and one.keys() == two.keys()
+    assert [k for k in one if one[k] != two[k]] == []

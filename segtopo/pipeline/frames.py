@@ -47,24 +47,29 @@ from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
-WINDOW = 2
-"""Frames per segmentation task on local workers. Small, so that the pipeline fills and
-drains fast: the temporal pass starts when the first window is back, and the last
-windows end together on the workers (a short movie of 20-30 frames is a dozen windows);
-each window but the first also carries the raw frame before it (for the drift), so a
-raw frame is sent twice, a few milliseconds of the 0.4 s it takes to segment."""
+WINDOW = 1
+"""Frames per segmentation task on local workers. One, so that the pipeline fills and
+drains fast: the temporal pass starts when the first frame is back, and the last frames
+end on the workers at most one frame's segmentation apart (with windows of 2, half a
+window's time was lost on average at the end of a run, about 0.2 s of 0.4 s at 512 x 512);
+each window but the first also carries the raw frame before it (for the drift), so a raw
+frame is sent twice, a millisecond of the 0.4 s it takes to segment it."""
 
 CLUSTER_WINDOW = 2
-"""Frames per segmentation task on a dask cluster. As small as on local workers: a task of
-one frame costs the scheduler about a millisecond, its results are held by the worker until
-they are taken, and the temporal pass starts when the first window is back."""
+"""Frames per segmentation task, and per cell-table task, on a dask cluster. Small, as on
+local workers, but 2: every task costs the client's event loop (in the main process) a few
+milliseconds of messages, which windows of 1 frame would double; its results are held by
+the worker until they are taken, and the temporal pass starts when the first window is
+back."""
 
-TABLE_CHUNK = 2
-"""Frames per cell-table task (the last chunk, and so tracking's last frames, waits for
-its frames from the temporal pass)."""
+TABLE_CHUNK = 1
+"""Frames per cell-table task: the temporal pass yields the last two frames together, once
+the last window is back, and their tables (tracking's last frames wait for them) are then
+made on two workers at once."""
 
-IN_FLIGHT = 2
-"""Tasks in flight per worker (one running, one queued)."""
+IN_FLIGHT = 3
+"""Tasks in flight per worker (one running, two queued: the temporal pass may take up to two
+windows' time to take a result before a worker runs out of work)."""
 
 QUEUE = 8
 """Frames of labels a listener of the labels stream may hold (:class:`Broadcast`)."""
@@ -141,8 +146,8 @@ class Broadcast:
         self._futures: list = []
         self._threads: list[threading.Thread] = []
 
-    def listen(self, fn: Callable[[Iterator], object]):
-        """Run ``fn(frames)`` in a thread on the stream; a future of its result."""
+    def listen(self, fn: Callable[[Iterator], object], name: str = "listener"):
+        """Run ``fn(frames)`` in a thread ``segtopo-{name}`` on the stream; its future."""
         from concurrent.futures import Future
 
         q: queue.Queue = queue.Queue(self._size)
@@ -163,7 +168,7 @@ class Broadcast:
             except BaseException as exc:  # noqa: BLE001 - handed to the future
                 fut.set_exception(exc)
 
-        th = threading.Thread(target=run, name="segtopo-listener", daemon=True)
+        th = threading.Thread(target=run, name=f"segtopo-{name}", daemon=True)
         self._queues.append(q)
         self._futures.append(fut)
         self._threads.append(th)

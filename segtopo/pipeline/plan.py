@@ -355,19 +355,21 @@ def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None
     lines = [f"how the work is split: the frames of {'each' if n > 1 else 'the'} stack "
              f"({frames} frames) over {where}:"]
     if any(plan.stages[s.name][0] == "segment" for s in plan.stacks):
-        win = f"windows of {F.CLUSTER_WINDOW if scheduler else F.WINDOW} frames"
+        win = _frames(F.CLUSTER_WINDOW if scheduler else F.WINDOW, "windows")
         lines.append(f"  segment   in {win} on the workers (with the drift between their "
                      "frames); the temporal pass (mitotic daughters) here, in frame order "
                      "(sequential: its state reaches back over all frames); a stack with "
                      "one correction mask per frame in one window (its marks carry forward)")
-    lines.append(f"  topology  cell tables in chunks of {F.TABLE_CHUNK} frames on the workers "
+    chunks = _frames(F.CLUSTER_WINDOW if scheduler else F.TABLE_CHUNK, "chunks")
+    lines.append(f"  topology  cell tables in {chunks} on the workers "
                  "(with tracking's first step, measuring each frame), written here in frame "
                  "order")
     rest = [st for st in ("cedh", "track", "sigma", "a_n")
             if any(st in plan.stages[s.name] for s in plan.stacks)]
     if any("figures" in plan.stages[s.name] for s in plan.stacks):
         lines.append("  figures   the overlay and the time-lapse animation's pictures, one part "
-                     "per worker, drawn on the workers and written here")
+                     "per worker, drawn on the workers (while sigma_n, a_n and the CEDH "
+                     "are made here) and written here")
     if rest:
         lines.append(f"  {', '.join(rest)} here, sequential (cheap beside segmentation; "
                      "tracking links frame t to t+1 in order)")
@@ -376,6 +378,11 @@ def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None
     lines.append(f"  at most {F.IN_FLIGHT} tasks in flight per worker and {F.QUEUE} frames "
                  "queued per stage: memory does not grow with the number of frames")
     return "\n".join(lines)
+
+
+def _frames(n: int, what: str) -> str:
+    """``windows of 1 frame``, ``chunks of 2 frames``."""
+    return f"{what} of {n} frame{'s' if n != 1 else ''}"
 
 
 def describe_plan(plan: Plan, *, workers: int | None = None,

@@ -296,15 +296,16 @@ def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
     """
     from segtopo.pipeline import frames as F
 
-    submit, in_flight = (None, 1) if pool is None else pool[:2]
+    submit, in_flight, cluster = (None, 1, False) if pool is None else (*pool, False)[:3]
+    chunk = F.CLUSTER_WINDOW if cluster else F.TABLE_CHUNK
     mask = _aux_frames(stack.mask, stack.n_frames)
     masks = _per_frame(mask, stack.n_frames)
     path = os.fspath(_labels_path(folder))
     given = None if labels is None else iter(labels)
 
     def tasks():
-        for a in range(0, stack.n_frames, F.TABLE_CHUNK):
-            b = min(a + F.TABLE_CHUNK, stack.n_frames)
+        for a in range(0, stack.n_frames, chunk):
+            b = min(a + chunk, stack.n_frames)
             ms = [next(masks) for _ in range(a, b)]
             task = {"start": a, "stop": b, "pixel_size": stack.pixel_size,
                     "masks": None if all(m is None for m in ms) else ms, "options": kw,
@@ -621,9 +622,15 @@ def _cpu_wait() -> float:
 _FRAME_PARALLEL = ("segment", "topology", "figures")
 """Stages whose frames are spread over the workers when a stack runs frame-parallel."""
 
-_BESIDE = {"topology": ("track",)}
+_BESIDE = {"topology": ("track",), "figures": ("sigma", "a_n", "cedh")}
 """Frame-parallel runs: the cell tables (on the workers) are computed while this process
-tracks (both read only the labels); the stages that read the cell table wait for it."""
+tracks (both read only the labels); the figures (drawn on the workers) while this process
+makes the tables of sigma_n, a_n and the CEDH. The stages that read them wait for them."""
+
+_READS = {"figures": ("track", "topology")}
+"""What a stage reads of the stack's outputs, when the frame-parallel order runs it before
+stages it needs by plan (:func:`_stage_order`): the figures draw the labels, cell tables
+and tracks, not the sigma_n, a_n or CEDH tables (their keys are in its key all the same)."""
 
 _STREAMED = ("topology", "track")
 """Frame-parallel runs: stages given the labels frame by frame as the segmentation makes
@@ -635,12 +642,22 @@ def _stage_order(stages: list[str], frame_parallel: bool) -> list[str]:
     """The order to run a stack's stages in (results do not depend on it).
 
     As planned; or, frame-parallel, the stages reading the cell table after tracking and its
-    followers, so that tracking runs while the workers build the cell table.
+    followers, so that tracking runs while the workers build the cell table, and the figures
+    right after tracking, so that the workers draw them while this process makes the last
+    tables (:data:`_BESIDE`, :data:`_READS`).
+
+    Examples
+    --------
+    >>> _stage_order(["segment", "topology", "cedh", "track", "sigma", "figures"], True)
+    ['segment', 'topology', 'track', 'figures', 'sigma', 'cedh']
     """
     if not frame_parallel or "track" not in stages:
         return list(stages)
     late = [s for s in stages if "topology" in STAGES[s].needs and s != "track"]
-    return [s for s in stages if s not in late] + late
+    order = [s for s in stages if s not in late]
+    if "figures" in late:
+        order.insert(order.index("track") + 1, "figures")
+    return order + [s for s in late if s not in order]
 
 
 def _streamed(stack: Stack, stages: list[str], valid: Callable) -> list[str]:
@@ -667,11 +684,13 @@ def _listen(stream, streamed: list[str], compute: Callable, background: dict,
     if "topology" in streamed and "track" in streamed:
         measured = threads.enter_context(F.Broadcast())
         background["topology"] = stream.listen(
-            lambda labels: compute("topology", labels=labels, measured=(measured, measure)))
-        background["track"] = measured.listen(lambda frames: compute("track", labels=frames))
+            lambda labels: compute("topology", labels=labels, measured=(measured, measure)),
+            "topology")
+        background["track"] = measured.listen(lambda frames: compute("track", labels=frames),
+                                              "track")
         return
     for s in streamed:
-        background[s] = stream.listen(lambda labels, s=s: compute(s, labels=labels))
+        background[s] = stream.listen(lambda labels, s=s: compute(s, labels=labels), s)
 
 
 def _run_stack(job: dict, pool: tuple | None = None) -> dict:
@@ -743,8 +762,8 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
             for stage in _stage_order(stages, pool is not None):
                 params = job["params"].get(stage, {})
                 key = keys[stage]
-                for u in _upstream(stage, stages):  # wait for the stages it reads
-                    if u in background:
+                for u in (*_upstream(stage, stages), *_READS.get(stage, ())):
+                    if u in background:  # wait for the stages it reads
                         wait(u)
                 if stage in streamed:  # running since the segmentation started
                     continue
@@ -765,7 +784,7 @@ def _run_stack(job: dict, pool: tuple | None = None) -> dict:
                         s in stages for s in _BESIDE[stage]):
                     from concurrent.futures import ThreadPoolExecutor
 
-                    ex = threads.enter_context(ThreadPoolExecutor(1))
+                    ex = threads.enter_context(ThreadPoolExecutor(1, f"segtopo-{stage}"))
                     background[stage] = ex.submit(compute, stage, key, params)
                 else:
                     compute(stage, key, params)
