@@ -90,6 +90,29 @@ def timed(*a, **k):  # the main process's CPU before, during and after the stack
     finally:
         phases["during"] = time.process_time() - phases["before"]
 batch._execute = timed
+import threading
+from concurrent.futures import process as _process
+threads = {}  # thread name -> CPU seconds it used (the main process's threads, by role)
+def counted(run):
+    def wrapper(self):
+        try:
+            return run(self)
+        finally:
+            name = self.name.rsplit("_", 1)[0] if self.name[-1:].isdigit() else self.name
+            name = "executor" if name.startswith("Thread-") else name
+            threads[name] = threads.get(name, 0.0) + time.thread_time()
+    return wrapper
+threading.Thread.run = counted(threading.Thread.run)
+_process._ExecutorManagerThread.run = counted(_process._ExecutorManagerThread.run)
+from segtopo.pipeline import frames as F
+last = {}
+_ordered = F.ordered
+def ordered(submit, fn, tasks, **kw):  # when the last segmentation window came back
+    for res in _ordered(submit, fn, tasks, **kw):
+        if fn is F.segment_window:
+            last["window"], last["cpu"] = time.perf_counter(), time.process_time()
+        yield res
+F.ordered = ordered
 from segtopo.cli import main
 argv = ["run", movie, "-o", out, "--frame-interval", "300", "--quiet"]
 cluster_s = cluster_cpu = started = 0.0
@@ -102,10 +125,12 @@ if mode == "dask":
     import psutil  # the cluster's processes' own start-up: not the run's
     started = sum(sum(p.cpu_times()[:2]) for p in psutil.Process().children(recursive=True))
     code = main(argv + ["--scheduler", cluster.scheduler_address])
+    t_end, threads["MainThread"] = time.perf_counter(), time.thread_time()
     command, end = time.perf_counter() - t_start - cluster_s, time.process_time()
     cluster.close()
 else:
     code = main(argv + ["--workers", mode])
+    t_end, threads["MainThread"] = time.perf_counter(), time.thread_time()
     command, end = time.perf_counter() - t_start, time.process_time()
 assert code == 0, code
 seconds = json.loads(open(out + "/manifest.json").read())["seconds"]
@@ -113,7 +138,10 @@ print(json.dumps({"seconds": seconds, "command_seconds": command,
                   "main_before_s": phases["before"] - cluster_cpu,
                   "main_during_s": phases["during"],
                   "main_after_s": end - phases["before"] - phases["during"],
-                  "others_started_s": started}))
+                  "others_started_s": started, "threads": threads,
+                  "last_window": last.get("window", t_end),
+                  "tail_s": t_end - last.get("window", t_end),
+                  "main_tail_s": end - last.get("cpu", end)}))
 """
 
 
@@ -166,7 +194,7 @@ def _role(p, root_pid: int) -> str:
     return "other"
 
 
-def run(movie: Path, out: Path, mode: str) -> dict:
+def run(movie: Path, out: Path, mode: str, code: str | None = None) -> dict:
     """One ``segtopo run`` in a fresh process; its wall time and the tree's peak memory.
 
     Also the CPU seconds of the main process and of the others (workers, the cluster's
@@ -176,12 +204,18 @@ def run(movie: Path, out: Path, mode: str) -> dict:
     """
     import psutil
 
+    env = dict(os.environ)
+    if code:  # another version of segtopo (a folder holding its package), for a before/after
+        env["PYTHONPATH"] = os.pathsep.join([code, *filter(None, [env.get("PYTHONPATH")])])
+    mode = mode.split("@")[0]
     proc = subprocess.Popen([sys.executable, "-c", _RUNNER, os.fspath(movie), os.fspath(out),
-                             mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=out.parent)
     peak = [0]
     cpu: dict = {}  # pid -> last CPU seconds seen
     wait: dict = {}
     own: dict = {}  # pid -> (role, peak rss)
+    series: list = []  # (time, CPU seconds of the other processes so far)
     stop = threading.Event()
 
     def sample():
@@ -208,6 +242,7 @@ def run(movie: Path, out: Path, mode: str) -> dict:
             except psutil.Error:
                 break
             peak[0] = max(peak[0], total)
+            series.append((time.perf_counter(), sum(v for k, v in cpu.items() if k != root.pid)))
             time.sleep(0.05)
 
     th = threading.Thread(target=sample, daemon=True)
@@ -229,7 +264,15 @@ def run(movie: Path, out: Path, mode: str) -> dict:
     bound = (max(res["main_before_s"], fork) + max(during, (during + other - fork) / 2)
              + res["main_after_s"]) if mode != "1" else (
         res["main_before_s"] + res["main_during_s"] + res["main_after_s"])
-    return {**res, "peak_mib": peak[0] / 2**20,
+    # after the last segmentation window came back: the drain (tables and tracking of the
+    # last frames, CEDH, sigma_n, a_n, figures, report), mostly serial
+    before_tail = [c for t, c in series if t <= res["last_window"]]
+    others_tail = max(sum(v for k, v in cpu.items() if k != proc.pid)
+                      - (before_tail[-1] if before_tail else 0.0), 0.0)
+    threads = ", ".join(f"{k} {v:.2f}" for k, v in sorted(res.pop("threads").items(),
+                                                           key=lambda kv: -kv[1]))
+    return {**res, "peak_mib": peak[0] / 2**20, "others_tail_s": others_tail,
+            "main_threads": threads,
             "main_cpu_s": cpu.get(proc.pid, 0.0), "other_cpu_s": other,
             "idle_bound_s": bound,
             "main_cpu_wait_s": wait.get(proc.pid, 0.0),
@@ -247,7 +290,10 @@ def _cpu_columns(res: dict) -> dict:
             "main_cpu_s": round(res["main_cpu_s"], 2), "other_cpu_s": round(res["other_cpu_s"], 2),
             "main_cpu_wait_s": round(res["main_cpu_wait_s"], 2),
             "others_cpu_wait_s": round(res["others_cpu_wait_s"], 2),
-            "load_before": round(res["load_before"], 2), "processes_mib": res["processes"]}
+            "tail_s": round(res["tail_s"], 2), "main_tail_s": round(res["main_tail_s"], 2),
+            "others_tail_s": round(res["others_tail_s"], 2),
+            "load_before": round(res["load_before"], 2), "processes_mib": res["processes"],
+            "main_threads_cpu_s": res["main_threads"]}
 
 
 def stage_costs(frames, manifest: dict, n_frames: int) -> dict:
@@ -326,7 +372,14 @@ def main(argv=None) -> int:
                     help="only the acceptance movie (1 and 2 workers, dask): a minute a repeat")
     ap.add_argument("--costs-only", type=int, default=None, metavar="SIZE",
                     help="only the per-frame cost of each stage at SIZE x SIZE (6 frames)")
+    ap.add_argument("--baseline", default=None, metavar="FOLDER",
+                    help="also run 1 and 2 workers with the segtopo package in FOLDER (e.g. "
+                         "`git archive main segtopo | tar -x -C FOLDER`): before and after in "
+                         "the same run, as runners 1@base and 2@base")
     args = ap.parse_args(argv)
+    modes = ("1", "2", "dask") + (("1@base", "2@base") if args.baseline else ())
+    if args.baseline:
+        args.baseline = os.fspath(Path(args.baseline).resolve())
     if args.costs_only:
         costs = frame_costs(args.costs_only)
         print(f"seconds per frame at {args.costs_only} x {args.costs_only} (load "
@@ -374,10 +427,10 @@ def main(argv=None) -> int:
             print(f"repeat {r}: reference, 2 processes / 1 on a CPU loop = {refs[-1]:.2f} x; "
                   f"load {loads[-1]:.1f}", flush=True)
             for name, movie in movies.items():
-                for mode in (("1", "2", "dask") if name != "long_zarr" else ("2",)):
-                    out = tmp / f"out_{name}_{mode}_{r}"
+                for mode in (modes if name != "long_zarr" else ("2",)):
+                    out = tmp / f"out_{name}_{mode.replace('@', '_')}_{r}"
                     load_run = os.getloadavg()[0]
-                    res = run(movie, out, mode)
+                    res = run(movie, out, mode, args.baseline if "@" in mode else None)
                     res["ratio_repeat"] = r
                     key = (name, mode)
                     best = results.get(key)
@@ -393,6 +446,9 @@ def main(argv=None) -> int:
                           f"waited {res['main_cpu_wait_s']:.1f} s for a CPU (the others' main "
                           f"threads {res['others_cpu_wait_s']:.1f} s); load before "
                           f"{load_run:.1f}; processes (MiB) {res['processes']}", flush=True)
+                    print(f"  {'':<9} after the last window: {res['tail_s']:.1f} s, CPU s main "
+                          f"{res['main_tail_s']:.2f} others {res['others_tail_s']:.2f}; main "
+                          f"process's threads, CPU s: {res['main_threads']}", flush=True)
         refs.append(cpu_ceiling())
         loads.append(os.getloadavg()[0])
         ref, load = max(refs), float(np.mean(loads))
@@ -400,9 +456,9 @@ def main(argv=None) -> int:
         n_frames = {"long": args.frames, "short": args.frames // 10, "accept": args.acceptance}
         for name in [n for n in ("long", "short", "accept") if n in movies]:
             ref_files = files(results[(name, "1")]["out"])
-            one = results[(name, "1")]
-            for mode in ("1", "2", "dask"):
+            for mode in modes:
                 res = results[(name, mode)]
+                one = results[(name, "1@base" if "@" in mode else "1")]
                 same = files(res["out"]) == ref_files
                 rows.append({"movie": name, "frames": n_frames[name], "size": args.size,
                              "runner": mode, "seconds": round(res["seconds"], 2),
@@ -435,7 +491,7 @@ def main(argv=None) -> int:
         else:
             costs = {}
     table = pd.DataFrame(rows)
-    print(table.drop(columns="processes_mib").to_string(index=False))
+    print(table.drop(columns=["processes_mib", "main_threads_cpu_s"]).to_string(index=False))
     print("CPU-loop reference (2 processes / 1), before each repeat and at the end: "
           + ", ".join(f"{v:.2f}" for v in refs) + "; load averages "
           + ", ".join(f"{v:.1f}" for v in loads))
@@ -468,9 +524,14 @@ def main(argv=None) -> int:
         acc = table[table.movie == "accept"].set_index("runner")
         print(f"acceptance movie ({args.acceptance} frames), the whole `segtopo run` command: "
               + ", ".join(f"{m} {acc.command_seconds[m]:.1f} s ({acc.command_speedup[m]:.2f} x)"
-                          for m in ("1", "2", "dask"))
-              + "; on two idle cores (CPU seconds, see idle_bound_s): 2 workers at most "
-              f"{acc.idle_bound_speedup['2']:.2f} x, dask {acc.idle_bound_speedup['dask']:.2f} x")
+                          for m in modes)
+              + "; on two idle cores (CPU seconds, see idle_bound_s): "
+              + ", ".join(f"{m} at most {acc.idle_bound_speedup[m]:.2f} x"
+                          for m in modes if not m.startswith("1")))
+        print("after the last segmentation window (the drain), wall / CPU s of the main "
+              "process / of the others: " + ", ".join(
+                  f"{m} {acc.tail_s[m]:.2f} / {acc.main_tail_s[m]:.2f} / "
+                  f"{acc.others_tail_s[m]:.2f}" for m in modes))
     RESULTS.mkdir(exist_ok=True)
     suffix = "_acceptance" if args.acceptance_only else "_quick" if args.quick else ""
     write_csv(RESULTS / f"long_movie{suffix}.csv", table)
