@@ -44,7 +44,16 @@ the long movie stored as OME-Zarr (``--workers 2``). Printed and written to
   one-worker run (its manifest: ``run:<stage>``);
 * per run: CPU seconds of the main process and of the others, the seconds the main thread
   (and the other processes' main threads) waited, runnable, for a CPU (other load), and
-  each process's own peak memory;
+  each process's own peak memory; the main process's CPU seconds thread by thread (the
+  main thread: start, temporal pass, writing the labels; tracking; the cell tables'
+  thread; importing scipy.stats beside the work; the pool's result thread; the figures);
+  and the drain: the wall time after the last segmentation window came back, and the CPU
+  seconds the main process and the others used in it (the last tables and linking,
+  tracking's finalisation, CEDH, sigma_n, a_n, figures, report: mostly serial, which
+  ``idle_bound_s`` counts as shared);
+* ``--baseline FOLDER``: also 1 and 2 workers (``1@base``, ``2@base``) with the segtopo
+  package in FOLDER (``git archive main segtopo | tar -x -C FOLDER``), a before/after
+  under the same load; ``speedup`` of those rows is against ``1@base``;
 * the CPU seconds a frame costs (the long movie's minus the short one's, over the frames
   between them, so that start-up cancels) and the speed-up they allow on two idle cores:
   a 2-worker run needs at least max(main, (main + others) / 2) a frame. The measure to
@@ -533,7 +542,8 @@ def main(argv=None) -> int:
                   f"{m} {acc.tail_s[m]:.2f} / {acc.main_tail_s[m]:.2f} / "
                   f"{acc.others_tail_s[m]:.2f}" for m in modes))
     RESULTS.mkdir(exist_ok=True)
-    suffix = "_acceptance" if args.acceptance_only else "_quick" if args.quick else ""
+    suffix = ("_acceptance" if args.acceptance_only else "_quick" if args.quick else "") + (
+        "_baseline" if args.baseline else "")  # a before/after keeps the plain files
     write_csv(RESULTS / f"long_movie{suffix}.csv", table)
     if costs:
         write_csv(RESULTS / f"long_movie_stages{suffix}.csv",

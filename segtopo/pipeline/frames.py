@@ -49,9 +49,9 @@ import numpy as np
 
 WINDOW = 1
 """Frames per segmentation task on local workers. One, so that the pipeline fills and
-drains fast: the temporal pass starts when the first frame is back, and the last frames
-end on the workers at most one frame's segmentation apart (with windows of 2, half a
-window's time was lost on average at the end of a run, about 0.2 s of 0.4 s at 512 x 512);
+drains fast: the temporal pass starts when the first frame is back, and the workers' last
+frames end at most one frame's segmentation apart, half a frame on average (0.2 s at 512 x
+512; with windows of 2, half a window, 0.4 s, of one worker's time was lost at the end);
 each window but the first also carries the raw frame before it (for the drift), so a raw
 frame is sent twice, a millisecond of the 0.4 s it takes to segment it."""
 
