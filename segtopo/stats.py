@@ -66,11 +66,11 @@ def wilson_interval(successes, trials, *, confidence: float = 0.95):
     -------
     low, high : ndarray of float
     """
-    from scipy import stats  # here, not at import: 1 s that planning a run need not pay
+    from scipy import special  # the quantiles from scipy.special, not scipy.stats (0.6-1 s)
 
     k = np.asarray(successes, dtype=float)
     n = np.asarray(trials, dtype=float)
-    z = stats.norm.ppf(0.5 + confidence / 2)
+    z = special.ndtri(0.5 + confidence / 2)  # the normal quantile (scipy.stats.norm.ppf)
     with np.errstate(invalid="ignore", divide="ignore"):
         p = k / n
         denom = 1 + z**2 / n
@@ -85,14 +85,16 @@ def wilson_interval(successes, trials, *, confidence: float = 0.95):
 
 def poisson_interval(events, exposure, *, confidence: float = 0.95):
     """Exact (Garwood) interval of a Poisson rate ``events / exposure`` (NaN where exposure = 0)."""
-    from scipy import stats
+    from scipy import special
 
     k = np.asarray(events, dtype=float)
     e = np.asarray(exposure, dtype=float)
     alpha = 1 - confidence
+    # half the chi-square quantile with 2 k degrees of freedom is the gamma quantile of shape
+    # k (scipy.stats.chi2.ppf(q, 2 k) / 2, the same numbers)
     with np.errstate(invalid="ignore", divide="ignore"):
-        low = np.where(k > 0, stats.chi2.ppf(alpha / 2, 2 * k) / 2, 0.0) / e
-        high = stats.chi2.ppf(1 - alpha / 2, 2 * k + 2) / 2 / e
+        low = np.where(k > 0, special.gammaincinv(k, alpha / 2), 0.0) / e
+        high = special.gammaincinv(k + 1, 1 - alpha / 2) / e
     return np.where(e > 0, low, np.nan), np.where(e > 0, high, np.nan)
 
 
@@ -537,7 +539,7 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
     too few divisions to fit lambda: 1 division in 1 polygon class;
     the fit needs >= 15 divisions in >= 3 classes (min_divisions, min_classes)
     """
-    from scipy import optimize, stats
+    from scipy import optimize, special
 
     _require(sigma, [C.N_NEIGHBORS, C.CELLS, C.DIVISIONS], name="sigma table")
     for name, v, least in (("min_divisions", min_divisions, 1), ("min_classes", min_classes, 2)):
@@ -594,7 +596,7 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
     info = np.array([[mu.sum(), np.sum(mu * x)], [np.sum(mu * x), np.sum(mu * x * x)]])
     cov = np.linalg.inv(info)
     lam_se = float(np.sqrt(cov[1, 1]))
-    cut = stats.chi2.ppf(confidence, 1) / 2
+    cut = special.gammaincinv(0.5, confidence)  # half the chi-square(1) quantile
 
     def drop(lv):
         return ll_max - profile_loglik(lv)[0] - cut
@@ -625,7 +627,7 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
         "log_A_se": float(np.sqrt(max(cov[0, 0] + n0**2 * cov[1, 1] - 2 * n0 * cov[0, 1], 0))),
         "deviance": deviance,
         "dof": dof,
-        "p_value": float(stats.chi2.sf(deviance, dof)) if dof > 0 else np.nan,
+        "p_value": float(special.chdtrc(dof, deviance)) if dof > 0 else np.nan,
         **base,
         "success": True,
         "message": "maximum-likelihood fit converged",

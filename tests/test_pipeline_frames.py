@@ -230,24 +230,28 @@ def test_figures_drawn_on_the_workers_are_the_serial_bytes(movie, serial, tmp_pa
         assert {n: (folder / n).read_bytes() for n in expected} == expected
 
 
-def test_planning_one_movie_leaves_scipy_stats_to_the_work(movie):
-    """Planning imports no scipy.stats (1 s, serial before the workers get frames); a
-    frame-parallel run imports it beside the work (batch._TAIL_IMPORTS)."""
+def test_a_run_never_imports_scipy_stats(movie, tmp_path):
+    """Planning and running a movie import no scipy.stats (0.6-1 s of CPU): sigma_n's
+    intervals and fit take their quantiles from scipy.special; a frame-parallel run imports
+    what the last tables need beside the work (batch._TAIL_IMPORTS)."""
     import subprocess
     import sys
 
-    code = ("import sys; from segtopo import pipeline; "
+    code = ("import sys; from segtopo import pipeline; from segtopo.cli import main; "
             f"pipeline.plan_batch(pipeline.load_scene({str(movie)!r})); "
-            "print('scipy.stats' in sys.modules)")
+            "print('scipy.stats' in sys.modules); "
+            f"main(['run', {str(movie)!r}, '-o', {str(tmp_path / 'out')!r}, '--workers', '1', "
+            "'--quiet']); print('scipy.stats' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True)
-    assert done.stdout.strip() == "False"
+    assert done.stdout.split() == ["False", "False"]
+    assert (tmp_path / "out" / "movie" / "sigma.csv").is_file()
     from segtopo.pipeline import batch
 
-    assert "scipy.stats" in batch._TAIL_IMPORTS
-    with batch._importing_beside(["scipy.stats", "no_such_module_segtopo"]):
+    assert "scipy.stats" not in batch._TAIL_IMPORTS
+    with batch._importing_beside(["scipy.special", "no_such_module_segtopo"]):
         pass
-    assert "scipy.stats" in sys.modules
+    assert "scipy.special" in sys.modules
 
 
 def test_figures_are_drawn_while_the_last_tables_are_made(movie, tmp_path, monkeypatch):

@@ -166,7 +166,7 @@ which the workers never use), so the fork server is ready before the main proces
 planned the run."""
 
 
-_TAIL_IMPORTS = ("scipy.stats", "scipy.optimize")
+_TAIL_IMPORTS = ("scipy.special", "scipy.optimize")
 """What the main process imports only for a stack's last tables (sigma_n's intervals and
 fit, once the last frame is tracked: :mod:`segtopo.stats` imports them there, not when
 planning). In a frame-parallel run they are imported beside the work
