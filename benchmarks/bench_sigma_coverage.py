@@ -1,15 +1,17 @@
 """Coverage of lambda: is the fitted exponent within 2 standard errors of the truth?
 
 Run: python benchmarks/bench_sigma_coverage.py [--no-images] [--few] [--rounding-flicker]
-[--no-temporal] [--lookback K]
+[--no-temporal] [--lookback K|auto]
 
 ``--rounding-flicker``: the movies with mitotic rounding (``mitotic_rounding=(1.4, 2, 3)``)
 and junction flicker (gain in [0.4, 1] per junction and frame, 6 % faded to a tenth), as
 real movies show them; ``--no-temporal`` segments them frame by frame (the baseline of the
 temporal layer of ``segment_stack``). ``--lookback K`` takes each cell's class K frames
-before the next one (``stats.sigma_table(lookback=K)``; default 1, the mother's last frame):
-a mother that rounds up over her last frames is measured before she did (with the movies'
-rounding of 3 frames, K = 4).
+before the next one (``stats.sigma_table(lookback=K)``; default 1, the mother's last frame: a
+mother that rounds up over her last frames is measured before she did with K = 4, the
+movies' rounding lasting 3 frames); ``--lookback auto`` takes a rounded mother's class in
+her last frame before her rounding began, found from her areas
+(``stats.sigma_table(lookback="auto")``). ``--seeds A B`` runs seeds A..B-1 (default 0 10).
 
 For 10 seeds, a synthetic proliferating movie (``synthetic.proliferating_timelapse``, 300 x 360
 px, 12 frames, sigma_n = 0.002 exp(0.4 n) per frame) is tracked (from its ground-truth labels,
@@ -82,7 +84,9 @@ def main(images=True, seeds=range(10), real=False, temporal=True, lookback=1):
               f"divisions per movie {g['divisions'].mean():.0f}")
     print(f"({time.perf_counter() - t0:.0f} s)")
     name = "sigma_coverage" + ("_rounding_flicker" if real else "") + (
-        "" if temporal else "_frame_by_frame") + (f"_lookback{lookback}" if lookback != 1 else "")
+        "" if temporal else "_frame_by_frame") + (
+        f"_lookback{lookback}" if lookback != 1 else "") + (
+        f"_seeds{seeds[0]}-{seeds[-1]}" if list(seeds) != list(range(10)) else "")
     out = Path(__file__).resolve().parent / "results" / f"{name}.csv"
     write_csv(out, table)
     print(f"wrote {out}")
@@ -126,6 +130,9 @@ if __name__ == "__main__":
     if "--few" in sys.argv:
         few()
     else:
-        look = int(sys.argv[sys.argv.index("--lookback") + 1]) if "--lookback" in sys.argv else 1
+        look = sys.argv[sys.argv.index("--lookback") + 1] if "--lookback" in sys.argv else "1"
+        look = look if look == "auto" else int(look)
+        i = sys.argv.index("--seeds") if "--seeds" in sys.argv else None
+        seeds = range(int(sys.argv[i + 1]), int(sys.argv[i + 2])) if i else range(10)
         main(images="--no-images" not in sys.argv, real="--rounding-flicker" in sys.argv,
-             temporal="--no-temporal" not in sys.argv, lookback=look)
+             temporal="--no-temporal" not in sys.argv, lookback=look, seeds=seeds)

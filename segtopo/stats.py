@@ -16,6 +16,8 @@ Border cells are left out here (``interior_only=True``), never earlier.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import pandas as pd
 
@@ -35,6 +37,8 @@ __all__ = [
     "fit_sigma",
     "MIN_DIVISIONS",
     "MIN_DIVISION_CLASSES",
+    "ROUNDING_SHRINK",
+    "ROUNDING_MAX_FRAMES",
     "a_n_table",
 ]
 
@@ -319,7 +323,57 @@ def aboav_weaire(cells: pd.DataFrame, pairs: pd.DataFrame) -> tuple[pd.DataFrame
 # --------------------------------------------------------------------------- time-lapse
 
 
-def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int, *, unconfirmed=(),
+ROUNDING_SHRINK = 0.6
+"""``lookback="auto"``: a mother counts in the latest of her frames whose area is at most
+this fraction of her area in her last frame (the frame before her mitotic rounding began);
+see :func:`sigma_table`."""
+
+ROUNDING_MAX_FRAMES = 4
+"""``lookback="auto"``: the most frames before her last one a mother's rounding is looked
+for in."""
+
+
+def _check_lookback(lookback):
+    """``lookback`` as an int >= 1 or the string ``"auto"``."""
+    if isinstance(lookback, str):
+        if lookback != "auto":
+            raise InputError(f"lookback must be a whole number of frames >= 1 or 'auto', "
+                             f"got {lookback!r}")
+        return lookback
+    if isinstance(lookback, bool) or int(lookback) != lookback or int(lookback) < 1:
+        raise InputError(f"lookback must be >= 1 frame or 'auto', got {lookback}")
+    return int(lookback)
+
+
+def _before_rounding(tid, frame, area, last, divides_tracks, *, shrink, max_frames):
+    """Per cell-frame: the row whose class and border flag it counts with (``"auto"``).
+
+    Rows are sorted by track and frame. A dividing mother's rows from the frame after her
+    pre-rounding frame up to her last one take the class of that frame: the latest frame
+    k, at most ``max_frames`` before her last frame L and not before her track's start,
+    with area(k) <= ``shrink`` x area(L). A mother with no such frame (she did not grow
+    before dividing) counts in her own frames. Every other row counts in itself.
+    """
+    src = np.arange(tid.size)
+    ends = np.flatnonzero(last & np.isin(tid, np.fromiter(divides_tracks, np.int64,
+                                                          len(divides_tracks))))
+    back = np.zeros(ends.size, np.int64)
+    alive = np.ones(ends.size, bool)  # the walk is still inside the mother's track
+    for s in range(1, int(max_frames) + 1):
+        i = ends - s
+        ok = alive & (i >= 0)
+        i = np.maximum(i, 0)
+        ok &= (tid[i] == tid[ends]) & (frame[i] == frame[ends] - s)
+        alive = ok
+        hit = ok & (back == 0) & (area[i] <= shrink * area[ends])
+        back[hit] = s
+    for s in range(1, int(back.max(initial=0)) + 1):
+        m = back >= s  # rows ends - s + 1 .. ends count with row ends - back
+        src[ends[m] - s + 1] = ends[m] - back[m]
+    return src
+
+
+def _cell_frames_with_fate(tracks: pd.DataFrame, lookback, *, unconfirmed=(),
                            censor: int = 0):
     """Per cell-frame: class (``lookback`` frames back), border flag, and fate at t+1.
 
@@ -327,13 +381,13 @@ def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int, *, unconfirmed=(
     (``divides`` False) or the track ends at t and its daughters start at t+1 (True).
     Mothers (track ids) in ``unconfirmed`` have no observed fate at their last frame; the
     cell-frames of the last ``censor`` frame intervals (t + 1 > last frame - censor) are
-    left out for every cell.
+    left out for every cell. ``lookback="auto"``: see :func:`_before_rounding`.
     """
-    _require(tracks, [C.FRAME, C.TRACK_ID, C.PARENT_TRACK_ID, C.N_NEIGHBORS, C.IS_BORDER],
-             name="tracks")
-    if int(lookback) < 1:
-        raise InputError(f"lookback must be >= 1 frame, got {lookback}")
-    t = tracks[[C.FRAME, C.TRACK_ID, C.PARENT_TRACK_ID, C.N_NEIGHBORS, C.IS_BORDER]].copy()
+    lookback = _check_lookback(lookback)
+    auto = lookback == "auto"
+    cols = [C.FRAME, C.TRACK_ID, C.PARENT_TRACK_ID, C.N_NEIGHBORS, C.IS_BORDER]
+    _require(tracks, cols + ([C.AREA] if auto else []), name="tracks")
+    t = tracks[cols + ([C.AREA] if auto else [])].copy()
     t = t.sort_values([C.TRACK_ID, C.FRAME], kind="stable")
     if t.duplicated([C.TRACK_ID, C.FRAME]).any():
         dup = t[t.duplicated([C.TRACK_ID, C.FRAME])].iloc[0]
@@ -346,7 +400,7 @@ def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int, *, unconfirmed=(
     same_next = np.zeros(len(t), bool)
     same_next[:-1] = (tid[1:] == tid[:-1]) & (frame[1:] == frame[:-1] + 1)
     # class and border flag lookback-1 frames earlier in the same track
-    shift = int(lookback) - 1
+    shift = 0 if auto else lookback - 1
     n_cls = t[C.N_NEIGHBORS].to_numpy()
     border = t[C.IS_BORDER].to_numpy().astype(bool)
     if shift:
@@ -368,6 +422,10 @@ def _cell_frames_with_fate(tracks: pd.DataFrame, lookback: int, *, unconfirmed=(
     div_after = first_daughter.reindex(mother_end.index)
     divides_tracks = set(mother_end.index[(div_after.to_numpy() == mother_end.to_numpy() + 1)])
     divides = last & np.isin(tid, list(divides_tracks))
+    if auto:
+        src = _before_rounding(tid, frame, t[C.AREA].to_numpy(float), last, divides_tracks,
+                               shrink=ROUNDING_SHRINK, max_frames=ROUNDING_MAX_FRAMES)
+        n_cls, border = n_cls[src], border[src]
     observed = (same_next | divides) & ok
     if len(unconfirmed):
         observed &= ~(divides & np.isin(tid, np.asarray(list(unconfirmed), np.int64)))
@@ -384,7 +442,7 @@ def sigma_table(
     divisions: pd.DataFrame | None = None,
     *,
     classes: tuple[int, int] | None = None,
-    lookback: int = 1,
+    lookback: int | Literal["auto"] = 1,
     frame_interval: float | None = None,
     interior_only: bool = True,
     confidence: float = 0.95,
@@ -396,15 +454,27 @@ def sigma_table(
     either divides (its track ends and daughter tracks whose parent it is start in the next
     frame) or goes on. The class n of a trial is the cell's number of neighbours
     ``lookback`` frames before the next frame (1 = the last frame before the division).
-    Cells whose track ends without daughters (leaving the field of view, lost) at that
-    frame are not trials.
+    With ``lookback="auto"`` it is the class in that frame, except for a mother who rounded
+    up before dividing: her trials from the frame after her last frame
+    before the rounding began up to her last frame take the class (and border flag) of that
+    frame, the latest of her frames at most :data:`ROUNDING_MAX_FRAMES` (4) before her
+    last one whose area is at most :data:`ROUNDING_SHRINK` (0.6) x her area in her last
+    frame (her own last frame when there is none, e.g. she did not grow). A rounded cell
+    reads too many sides: the junctions between her neighbours around her become a pixel
+    or two long and the segmentation loses them, so the class of her last frame biases
+    lambda up. Not the default: on synthetic movies with rounding it takes lambda from the
+    images from 7 to 9 of 10 seeds within 2 SE, but on 8 further seeds it gains none there
+    and loses one from the true tracks and one from the labels, whose classes it moves back
+    in time for the mothers only (``benchmarks/bench_sigma_coverage.py --lookback auto``;
+    README, sigma_n). Cells whose track ends without daughters (leaving the field of view,
+    lost) at that frame are not trials.
 
     Parameters
     ----------
     tracks : DataFrame
         One row per cell per frame with ``frame``, ``track_id``, ``parent_track_id`` (0 = no
         parent; daughters carry new track ids, the Cell Tracking Challenge convention),
-        ``n_neighbors``, ``is_border``.
+        ``n_neighbors``, ``is_border`` (and ``area``, px, for ``lookback="auto"``).
     divisions : DataFrame, optional
         Divisions are read from the parent links. When the divisions table has a
         ``confirmed`` column (``segtopo.track``), only confirmed divisions count: the mother
@@ -418,8 +488,9 @@ def sigma_table(
         the division on), else 0.
     classes : (int, int), optional
         Rows to report; by default 4..9 widened to every class observed.
-    lookback : int
-        Frames back from the division at which the class is taken.
+    lookback : int or "auto", optional
+        Frames back from the division at which the class is taken, or ``"auto"``: a
+        mother's class before her rounding began (above; needs ``area``).
     frame_interval : float, optional
         Seconds per frame; adds ``rate_per_hour``, ``rate_ci_low``, ``rate_ci_high``.
     interior_only : bool

@@ -101,6 +101,7 @@ def test_non_consecutive_frame_files_are_an_error(movie, tmp_path, capsys):
 
 @pytest.mark.parametrize(("extra", "match"), [
     (["--lookback", "0"], "--lookback must be >= 1"),
+    (["--lookback", "last"], "--lookback must be >= 1 frame or 'auto'"),
     (["--frame-interval", "-3"], "--frame-interval must be a finite number > 0"),
     (["--persistence", "0"], "persistence must be a whole number"),
     (["--background", "-1"], "background label must be >= 0"),

@@ -210,3 +210,51 @@ def test_sigma_counts_confirmed_divisions_only_and_censors_the_end():
     assert cen.divisions[6] == 1 and cen.cells[6] == 2 + 2 + 1
     with pytest.raises(InputError, match="censor must be"):
         stats.sigma_table(tracks, divisions, censor=-1)
+
+
+def _rounding_mother_tracks():
+    """Track 1 grows over her last 3 frames (100 -> 200, 250, 300 px) and reads 7 sides
+    then (a rounded cell's short edges lost), 5 before; track 2 an ordinary 7-sided cell
+    that goes on; tracks 3, 4 her daughters."""
+    return pd.DataFrame({
+        "frame":           [0, 1, 2, 3, 4, 5] + [0, 1, 2, 3, 4, 5, 6] + [6, 6],
+        "track_id":        [1] * 6 + [2] * 7 + [3, 4],
+        "parent_track_id": [0] * 13 + [1, 1],
+        "n_neighbors":     [5, 5, 5, 7, 7, 7] + [7] * 7 + [5, 5],
+        "area":            [100, 104, 98, 200, 250, 300] + [100] * 7 + [150, 150],
+        "is_border":       False,
+    })
+
+
+def test_sigma_auto_lookback_counts_a_rounded_mother_before_she_rounded():
+    tracks = _rounding_mother_tracks()
+    last = stats.sigma_table(tracks, lookback=1).set_index("n_neighbors")
+    assert last.divisions[7] == 1 and last.divisions[5] == 0
+    auto = stats.sigma_table(tracks, lookback="auto").set_index("n_neighbors")
+    # her last frame before the growth is frame 2 (98 <= 0.6 x 300 < 200): she divides as
+    # a 5-sided cell, and her rounding frames 3, 4 are trials of class 5 too
+    assert auto.divisions[5] == 1 and auto.divisions[7] == 0
+    assert auto.cells[5] == 6 and auto.cells[7] == 6
+    # a mother that does not grow counts in her last frame, as with lookback 1
+    flat = tracks.assign(area=100)
+    pd.testing.assert_frame_equal(stats.sigma_table(flat, lookback="auto"),
+                       stats.sigma_table(flat, lookback=1))
+
+
+def test_sigma_auto_lookback_walk_stays_in_the_mother_track():
+    # the mother's track starts when she is already rounded: no frame before, her own class
+    tracks = _rounding_mother_tracks()
+    short = tracks[(tracks.track_id != 1) | (tracks.frame >= 4)]
+    auto = stats.sigma_table(short, lookback="auto").set_index("n_neighbors")
+    assert auto.divisions[7] == 1
+
+
+@pytest.mark.parametrize("bad", [0, "last", 1.5, True])
+def test_sigma_lookback_rejects_bad_values(bad):
+    with pytest.raises(InputError, match="lookback"):
+        stats.sigma_table(_rounding_mother_tracks(), lookback=bad)
+
+
+def test_sigma_auto_lookback_needs_areas():
+    with pytest.raises(InputError, match="area"):
+        stats.sigma_table(_rounding_mother_tracks().drop(columns="area"), lookback="auto")

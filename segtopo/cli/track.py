@@ -38,9 +38,10 @@ def register(sub) -> None:
     p.add_argument("--persistence", type=int, default=2, metavar="K",
                    help="frames a neighbour change must persist to count as a T1 event "
                    "(default 2; 1 counts every change)")
-    p.add_argument("--lookback", type=int, default=1, metavar="L",
+    p.add_argument("--lookback", default="1", metavar="L",
                    help="frames before a division at which the mother's class is taken "
-                   "(default 1 = the last frame before the division)")
+                   "(default 1 = the last frame before the division), or 'auto': her "
+                   "last frame before her mitotic rounding began")
     p.add_argument("--min-iou", type=float, default=0.25,
                    help="smallest overlap (IoU) of two cells that may be linked (default 0.25)")
     p.add_argument("--no-drift", action="store_true",
@@ -70,8 +71,11 @@ def _track(args: argparse.Namespace) -> int:
     frame_interval = args.frame_interval
     if frame_interval is not None:
         frame_interval = check_positive(frame_interval, name="--frame-interval")
-    if args.lookback < 1:
-        raise InputError(f"--lookback must be >= 1 frame, got {args.lookback}")
+    if args.lookback != "auto":
+        given = args.lookback
+        args.lookback = int(given) if given.strip().isdigit() else 0
+        if args.lookback < 1:
+            raise InputError(f"--lookback must be >= 1 frame or 'auto', got {given!r}")
     from segtopo import lineage
 
     if not args.retrack and lineage.is_ctc_folder(path):

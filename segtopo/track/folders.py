@@ -32,7 +32,7 @@ def track_labels_to_dir(
     *,
     n_frames: int | None = None,
     frame_interval: float | None = None,
-    lookback: int = 1,
+    lookback: int | str = 1,
     classes: tuple[int, int] | None = None,
     figures: bool = True,
     parquet: bool = False,
@@ -55,8 +55,9 @@ def track_labels_to_dir(
         up to 1000 frames, ``mask0000.tif`` beyond).
     frame_interval : float, optional
         Seconds per frame; adds per-hour rates to ``sigma.csv``.
-    lookback : int
-        Frames back from a division at which the mother's class is taken (sigma_n).
+    lookback : int or "auto", optional
+        Frames back from a division at which the mother's class is taken (sigma_n), or
+        ``"auto"``: her class before her mitotic rounding (``stats.sigma_table``).
     classes : (int, int), optional
         Polygon classes of the sigma / a_n tables (default 4..9 widened to those observed).
     figures : bool
@@ -149,7 +150,7 @@ def lineage_to_dir(
     outdir: str | os.PathLike,
     *,
     frame_interval: float | None = None,
-    lookback: int = 1,
+    lookback: int | str = 1,
     classes: tuple[int, int] | None = None,
     figures: bool = True,
     parquet: bool = False,
