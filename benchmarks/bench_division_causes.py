@@ -126,7 +126,7 @@ def main(n_seeds=10):
         truth = np.stack(list(m.track_id_frames()))
         single = list(segment_stack(m.images, temporal=False))
         seg = []
-        res = track(segment_stack(m.images), on_frame=lambda t, f: seg.append(np.array(f)),
+        res = track(segment_stack(m.images), on_frame=lambda t, f, seg=seg: seg.append(np.array(f)),
                     division_evidence="persistence")
         last = len(seg) - 1
         where = res.tracks.set_index(["track_id", "frame"])[["y", "x"]]

@@ -300,8 +300,11 @@ _DIM_FLOOR = 0.7  # ... where the coarse smoothing falls to this (coarse pixels)
 
 
 def _dim_boundaries(lab: np.ndarray, fs: np.ndarray) -> float:
-    """How dim the dimmest membranes are: the 10th percentile of the coarse boundaries'
-    contrast over their median (1 when there are too few boundaries to tell)."""
+    """How dim the dimmest membranes are, against the typical one.
+
+    The 10th percentile of the coarse boundaries' contrast over their median (1 when there
+    are too few boundaries to tell).
+    """
     contrast = _boundary_contrast(lab, fs)[2]
     typical = float(np.median(contrast)) if len(contrast) >= 20 else 0.0
     if typical <= 0:
@@ -310,8 +313,10 @@ def _dim_boundaries(lab: np.ndarray, fs: np.ndarray) -> float:
 
 
 def _dim_ramp(dim: float) -> float:
-    """Share of the contrast-chosen smoothing kept (1) or given up for the floor (0), from
-    :func:`_dim_boundaries`: 0 at ``_DIM_LOW`` and below, 1 at ``_DIM_HIGH`` and above."""
+    """Share of the contrast-chosen smoothing kept (1) or given up for the floor (0).
+
+    From :func:`_dim_boundaries`: 0 at ``_DIM_LOW`` and below, 1 at ``_DIM_HIGH`` and above.
+    """
     return float(np.clip((dim - _DIM_LOW) / (_DIM_HIGH - _DIM_LOW), 0.0, 1.0))
 
 
