@@ -398,6 +398,41 @@ def test_stacks_are_streamed_frame_by_frame(tmp_path, monkeypatch):
         assert len(tif.pages) == 6 and tif.series[0].shape == (6, *D.SHAPE)
 
 
+def test_sigma_n_and_a_n_are_made_once_per_run(tmp_path, monkeypatch):
+    """Tracking writes the tracks, divisions and T1s; sigma_n and a_n come from their own
+    stages only, with the scene's options (tracking made them with the defaults too, and
+    the stages overwrote them)."""
+    import functools
+
+    calls = []
+
+    def counted(name):
+        real = getattr(stats, name)
+
+        @functools.wraps(real)
+        def wrapper(*a, **k):
+            calls.append(name)
+            return real(*a, **k)
+        return wrapper
+
+    for name in ("sigma_table", "a_n_table"):
+        monkeypatch.setattr(stats, name, counted(name))
+    D.raw_timelapse(tmp_path / "movie.tif", seed=3, n_frames=4)
+    p = _scene(tmp_path, '[scene]\nskip = ["figures"]\n[[inputs]]\npath = "movie.tif"\n'
+                         f'[segment]\ncell_diameter = {D.DIAMETER}\n')
+    assert pipeline.run_batch(p, tmp_path / "out", workers=1).exit_code == 0
+    assert sorted(calls) == ["a_n_table", "sigma_table"]
+    names = {f.name for f in (tmp_path / "out" / "movie").iterdir()}
+    assert {"tracks.csv", "t1.csv", "sigma.csv", "sigma_fit.json", "a_n.csv"} <= names
+    assert not (tmp_path / "lone").exists()
+    from segtopo import track
+
+    frames = tifffile.imread(tmp_path / "out" / "movie" / "labels.tif")
+    track.track_labels_to_dir(frames, tmp_path / "lone", statistics=False, figures=False)
+    names = {f.name for f in (tmp_path / "lone").iterdir()}
+    assert "tracks.csv" in names and not names & {"sigma.csv", "sigma_fit.json", "a_n.csv"}
+
+
 # ------------------------------------------------------------------ schedulers, kills
 
 

@@ -359,14 +359,14 @@ def _run_track(stack: Stack, folder: Path, kw: dict, labels: Iterable | None = N
         old.unlink()
     if stack.lineage:  # a CTC input: its lineage is taken as it is, not re-tracked
         TR.lineage_to_dir(Path(stack.lineage).parent, folder,
-                          frame_interval=stack.frame_interval, figures=False,
+                          frame_interval=stack.frame_interval, figures=False, statistics=False,
                           **{k: kw[k] for k in ("background", "min_contact", "persistence")
                              if k in kw})
     else:
         frames = _labels_frames(folder) if labels is None else labels
         TR.track_labels_to_dir(frames, folder, n_frames=stack.n_frames,
                                frame_interval=stack.frame_interval, figures=False,
-                               pixel_size=stack.pixel_size, **kw)
+                               statistics=False, pixel_size=stack.pixel_size, **kw)
     files = sorted(p.name for p in folder.glob("mask*.tif"))
     files += [n for n in (*_TRACK_FILES, "drift.csv", "tracks.parquet", "divisions.parquet")
               if (folder / n).is_file()]

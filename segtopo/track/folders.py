@@ -36,6 +36,7 @@ def track_labels_to_dir(
     classes: tuple[int, int] | None = None,
     figures: bool = True,
     parquet: bool = False,
+    statistics: bool = True,
     **track_options,
 ) -> TrackingResult:
     """Track a label time-lapse and write every time-lapse output into ``outdir``.
@@ -64,6 +65,10 @@ def track_labels_to_dir(
         Write ``sigma.png`` and ``a_n.png``.
     parquet : bool
         Also write ``tracks.parquet`` and ``divisions.parquet`` (needs pyarrow).
+    statistics : bool
+        Also write ``sigma.csv``, ``sigma_fit.json`` and ``a_n.csv`` (and their figures).
+        ``segtopo run`` passes False: its sigma and a_n stages make them with the scene's
+        options, and a scene that skips them gets none.
     **track_options
         Options of :func:`track` (``background``, ``min_contact``, ``persistence``, ...).
 
@@ -100,7 +105,8 @@ def track_labels_to_dir(
     lineage.write_ctc_tracks(outdir / "res_track.txt",
                              lineage.ctc_table(confirmed_lineage(result.tracks, result.divisions)))
     _write_timelapse_tables(outdir, result, frame_interval=frame_interval, lookback=lookback,
-                            classes=classes, figures=figures, parquet=parquet)
+                            classes=classes, figures=figures, parquet=parquet,
+                            statistics=statistics)
     return result
 
 
@@ -118,7 +124,7 @@ def confirmed_lineage(tracks, divisions):
 
 
 def _write_timelapse_tables(outdir: Path, result: TrackingResult, *, frame_interval, lookback,
-                            classes, figures, parquet) -> None:
+                            classes, figures, parquet, statistics=True) -> None:
     """Write the tables (and figures) of a time-lapse result into ``outdir``."""
     from segtopo import lineage, stats
     from segtopo._atomic import write_csv, write_json
@@ -130,6 +136,8 @@ def _write_timelapse_tables(outdir: Path, result: TrackingResult, *, frame_inter
         lineage.write_table(outdir / "divisions.parquet", result.divisions)
     write_csv(outdir / "t1.csv", result.t1)
     write_csv(outdir / "drift.csv", result.drift)
+    if not statistics:
+        return
     sigma = stats.sigma_table(result.tracks, result.divisions, classes=classes,
                               lookback=lookback, frame_interval=frame_interval)
     fit = stats.fit_sigma(sigma)
@@ -154,6 +162,7 @@ def lineage_to_dir(
     classes: tuple[int, int] | None = None,
     figures: bool = True,
     parquet: bool = False,
+    statistics: bool = True,
     background: int = 0,
     min_contact: int = 1,
     persistence: int = 2,
@@ -176,7 +185,7 @@ def lineage_to_dir(
         (``man_track.txt`` + ``man_trackTTT.tif``, or its ``TRA`` subfolder).
     outdir : str or Path
         Output folder (created).
-    frame_interval, lookback, classes, figures, parquet
+    frame_interval, lookback, classes, figures, parquet, statistics
         As in :func:`track_labels_to_dir`.
     background, min_contact
         Neighbour rule of :func:`segtopo.topology.cell_table`.
@@ -240,7 +249,8 @@ def lineage_to_dir(
     result = TrackingResult(tracks, lin.divisions, t1, pairs, drift, vertices)
     lineage.write_ctc_tracks(outdir / "res_track.txt", lin.track_table)
     _write_timelapse_tables(outdir, result, frame_interval=frame_interval, lookback=lookback,
-                            classes=classes, figures=figures, parquet=parquet)
+                            classes=classes, figures=figures, parquet=parquet,
+                            statistics=statistics)
     return result
 
 
