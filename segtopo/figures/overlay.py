@@ -268,14 +268,20 @@ def overlay_image(image, labels, cells: pd.DataFrame, *, title: str | None = Non
     return canvas
 
 
+def overlay_png(image, labels, cells: pd.DataFrame, **kwargs) -> bytes:
+    """:func:`overlay_image` encoded as PNG bytes (what :func:`save_overlay` writes)."""
+    import io
+
+    buf = io.BytesIO()
+    overlay_image(image, labels, cells, **kwargs).save(buf, format="PNG", compress_level=2)
+    return buf.getvalue()
+
+
 def save_overlay(path, image, labels, cells: pd.DataFrame, **kwargs) -> Path:
     """Write :func:`overlay_image` as a PNG (atomically); ``kwargs`` as there."""
-    from segtopo._atomic import atomic_path
+    from segtopo._atomic import write_bytes
 
-    pic = overlay_image(image, labels, cells, **kwargs)
-    with atomic_path(path) as tmp:
-        pic.save(tmp, format="PNG", compress_level=2)
-    return Path(path)
+    return write_bytes(path, overlay_png(image, labels, cells, **kwargs))
 
 
 def _frame_marks(t: int, tracks: pd.DataFrame, divisions: pd.DataFrame, t1: pd.DataFrame,

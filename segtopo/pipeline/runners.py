@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from segtopo import _columns as C
-from segtopo._atomic import atomic_path, write_csv, write_json
+from segtopo._atomic import atomic_path, write_bytes, write_csv, write_json
 from segtopo._validate import InputError
 from segtopo.pipeline.cache import (
     _drop_record,
@@ -467,8 +467,7 @@ def _run_figures(stack: Stack, folder: Path, kw: dict, pool=None) -> list[str]:
         cells = _read_cells(folder)
         tasks = [{**task, "cells": cells} for task in tasks]
     drawn = list(F.ordered(submit, figure_part, tasks, in_flight=len(tasks)))
-    with atomic_path(folder / "overlay.png") as tmp:
-        Path(tmp).write_bytes(drawn[0])
+    write_bytes(folder / "overlay.png", drawn[0])
     if not animate:
         return ["overlay.png"]
     FO.save_gif(folder / "timelapse.gif", [pic for pics in drawn[1:] for pic in pics],
@@ -484,8 +483,6 @@ def figure_part(task: dict):
     animation's pictures of ``frames``, :func:`segtopo.figures.overlay.timelapse_pictures`,
     ``since`` the frame drawn before them).
     """
-    import io as _io
-
     from segtopo.figures import overlay as FO
     from segtopo.pipeline import frames as F
 
@@ -494,12 +491,9 @@ def figure_part(task: dict):
     cells = task["cells"] if "cells" in task else _read_cells(folder)
     if task["part"] == "overlay":
         frame = task["frame"]
-        pic = FO.overlay_image(_first_raw_frame(stack, frame), _read_frame(folder, frame),
-                               cells[cells[C.FRAME] == frame],
-                               title=f"{stack.name}, frame {frame}", pixel_size=stack.pixel_size)
-        buf = _io.BytesIO()
-        pic.save(buf, format="PNG", compress_level=2)  # as figures.overlay.save_overlay
-        return buf.getvalue()
+        return FO.overlay_png(_first_raw_frame(stack, frame), _read_frame(folder, frame),
+                              cells[cells[C.FRAME] == frame],
+                              title=f"{stack.name}, frame {frame}", pixel_size=stack.pixel_size)
     frames = zip(task["frames"], itertools.repeat(None),
                  _label_pages(_labels_path(folder), at=task["frames"]))
     return FO.timelapse_pictures(  # flat colours: no raw read
