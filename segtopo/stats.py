@@ -347,18 +347,18 @@ def _check_lookback(lookback):
     return int(lookback)
 
 
-def _before_rounding(tid, frame, area, last, divides_tracks, *, shrink, max_frames):
+def _before_rounding(tid, frame, area, divides, *, shrink, max_frames):
     """Per cell-frame: the row whose class and border flag it counts with (``"auto"``).
 
-    Rows are sorted by track and frame. A dividing mother's rows from the frame after her
+    Rows are sorted by track and frame; ``divides`` marks each dividing mother's last row.
+    A dividing mother's rows from the frame after her
     pre-rounding frame up to her last one take the class of that frame: the latest frame
     k, at most ``max_frames`` before her last frame L and not before her track's start,
     with area(k) <= ``shrink`` x area(L). A mother with no such frame (she did not grow
     before dividing) counts in her own frames. Every other row counts in itself.
     """
     src = np.arange(tid.size)
-    ends = np.flatnonzero(last & np.isin(tid, np.fromiter(divides_tracks, np.int64,
-                                                          len(divides_tracks))))
+    ends = np.flatnonzero(divides)
     back = np.zeros(ends.size, np.int64)
     alive = np.ones(ends.size, bool)  # the walk is still inside the mother's track
     for s in range(1, int(max_frames) + 1):
@@ -425,7 +425,7 @@ def _cell_frames_with_fate(tracks: pd.DataFrame, lookback, *, unconfirmed=(),
     divides_tracks = set(mother_end.index[(div_after.to_numpy() == mother_end.to_numpy() + 1)])
     divides = last & np.isin(tid, list(divides_tracks))
     if auto:
-        src = _before_rounding(tid, frame, t[C.AREA].to_numpy(float), last, divides_tracks,
+        src = _before_rounding(tid, frame, t[C.AREA].to_numpy(float), divides,
                                shrink=ROUNDING_SHRINK, max_frames=ROUNDING_MAX_FRAMES)
         n_cls, border = n_cls[src], border[src]
     observed = (same_next | divides) & ok

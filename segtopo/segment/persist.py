@@ -45,6 +45,11 @@ _GROWN = 1.5
 _NB_INSIDE = 0.8
 
 
+def _median_cell(area: np.ndarray) -> float:
+    """Median area of the cells (label >= 1, non-empty) of a ``bincount`` of labels."""
+    return float(np.median(area[1:][area[1:] > 0]))
+
+
 class _Overlap:
     """Pixel counts of every (cell of ``lab``, cell of ``other``) overlap, and the areas.
 
@@ -162,7 +167,7 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     cand = np.array(sorted(next_held), np.int64)  # prev_held is a part of it
     if cand.size:
         area = ob.area_c
-        big = cand[area[cand] >= _MITOTIC_AREA * np.median(area[1:][area[1:] > 0])]
+        big = cand[area[cand] >= _MITOTIC_AREA * _median_cell(area)]
         if big.size:
             rounded = set(big[_circularity(lab, big) >= _ROUND].tolist())
             cand = np.array([c for c in cand.tolist() if c not in rounded], np.int64)
@@ -171,20 +176,10 @@ def _split_faded(lab, before, after, ob, oa, ridge):
         cm = lab[sl] == c
         if c in prev_held:
             held, source = prev_held[c], before[sl]
-        elif c in loose:
-            held, source = next_held[c], after[sl]
         else:
             held, source = next_held[c], after[sl]
-            part_of = np.where(cm & np.isin(source, held), source, 0)
-            cut = np.zeros(cm.shape, bool)  # the next frame's boundary inside the cell
-            cut[:, 1:] |= ((part_of[:, 1:] != part_of[:, :-1]) & (part_of[:, 1:] > 0)
-                           & (part_of[:, :-1] > 0))
-            cut[1:, :] |= ((part_of[1:, :] != part_of[:-1, :]) & (part_of[1:, :] > 0)
-                           & (part_of[:-1, :] > 0))
-            if not cut.any() or not np.isfinite(membrane) or membrane <= inside:
-                continue
-            seen = ndi.maximum_filter(g[sl], size=3)[cut].mean()
-            if (seen - inside) / (membrane - inside) < _RIDGE_SEEN:
+            if c not in loose and not _parts_on_ridge(cm, source, held, g[sl], membrane,
+                                                      inside):
                 continue
         cores = _cores(np.where(np.isin(source, held), source, 0), max(1, r))
         markers = np.where(cm, np.searchsorted(held, cores) + 1, 0) * np.isin(cores, held)
@@ -203,6 +198,24 @@ def _split_faded(lab, before, after, ob, oa, ridge):
     return (out, n_split) if n_split else (lab, 0)
 
 
+def _parts_on_ridge(cm, source, held, g, membrane, inside) -> bool:
+    """Whether the boundary between the cells ``held`` of ``source`` in ``cm`` is on a ridge.
+
+    Its 3 x 3 maximum on the ridge map ``g`` averages >= ``_RIDGE_SEEN`` of the way from
+    the cells' interior to their membranes.
+    """
+    part_of = np.where(cm & np.isin(source, held), source, 0)
+    cut = np.zeros(cm.shape, bool)  # the next frame's boundary inside the cell
+    cut[:, 1:] |= ((part_of[:, 1:] != part_of[:, :-1]) & (part_of[:, 1:] > 0)
+                   & (part_of[:, :-1] > 0))
+    cut[1:, :] |= ((part_of[1:, :] != part_of[:-1, :]) & (part_of[1:, :] > 0)
+                   & (part_of[:-1, :] > 0))
+    if not cut.any() or not np.isfinite(membrane) or membrane <= inside:
+        return False
+    seen = ndi.maximum_filter(g, size=3)[cut].mean()
+    return (seen - inside) / (membrane - inside) >= _RIDGE_SEEN
+
+
 def _daughter_and_neighbour(ob: _Overlap, cells) -> set:
     """The ``cells`` of this frame that hold a daughter and a neighbour (previous frame).
 
@@ -217,7 +230,7 @@ def _daughter_and_neighbour(ob: _Overlap, cells) -> set:
     if not cover:
         return set()
     area_b = ob.area_o
-    ordinary = area_b < _GROWN * np.median(area_b[1:][area_b[1:] > 0])
+    ordinary = area_b < _GROWN * _median_cell(area_b)
     whole = np.zeros(ob.area_c.size, bool)
     whole[ob.c[(ob.n >= _NB_INSIDE * area_b[ob.o]) & ordinary[ob.o]
                & (ob.n >= _MIN_SHARE * ob.area_c[ob.c])]] = True
@@ -248,7 +261,7 @@ def _merge_flashes(lab, ob, oa, ridge):
     to[both[multi]] = both[first[idx]][multi]  # every piece -> the first of its group
     # pieces of a mother that had grown (a division under way) may part along a membrane
     area_b = ob.area_o
-    grown = area_b[hb] >= _GROWN * np.median(area_b[1:][area_b[1:] > 0])
+    grown = area_b[hb] >= _GROWN * _median_cell(area_b)
     to = _keep_seen(lab, to, ridge, grown & (hb > 0))
     merged = np.flatnonzero(to != np.arange(hb.size))
     if not merged.size:

@@ -119,10 +119,15 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     mother_last[dau.index.to_numpy()] = last.loc[dau.to_numpy()].to_numpy()
     carry = k  # the mother is carried by her daughters over the frames a change must hold
 
+    def carried_by(track, frame):
+        """Per row: the mother a daughter ``track`` carries at ``frame``, else ``track``."""
+        return np.where((rep[track] > 0) & (frame <= mother_last[track] + carry),
+                        rep[track], track)
+
     # presence: native rows, plus mother rows carried by daughters
     f = tr[C.FRAME].to_numpy()
     tid = tr[C.TRACK_ID].to_numpy()
-    carried = (rep[tid] > 0) & (f <= mother_last[tid] + carry)
+    carried = carried_by(tid, f) != tid
     pres = pd.DataFrame({C.FRAME: np.concatenate([f, f[carried]]),
                          C.TRACK_ID: np.concatenate([tid, rep[tid[carried]]]),
                          "native": np.concatenate([np.ones(f.size, bool),
@@ -138,10 +143,8 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
     ever = np.unique(lo * top + hi)
     # contacts, with daughters mapped onto their mother (the longest contact of the forms)
-    ma = np.where((rep[lo] > 0) & (pf <= mother_last[lo] + carry), rep[lo], lo)
-    mb = np.where((rep[hi] > 0) & (pf <= mother_last[hi] + carry), rep[hi], hi)
     st_frames, st_codes, st_contact = [], [], []
-    sources = [(pf, lo, hi, ma, mb, pc)]
+    sources = [(pf, lo, hi, pc)]
     if vertices is not None and len(vertices):
         # meeting at a vertex: contact -1, undecided (a real contact of the same pair wins)
         vf = vertices[C.FRAME].to_numpy(np.int64)
@@ -149,11 +152,10 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         vb = vertices["track_b"].to_numpy(np.int64)
         inside = (np.maximum(va, vb) < top) & (np.minimum(va, vb) > 0)
         vf, va, vb = vf[inside], va[inside], vb[inside]
-        vlo, vhi = np.minimum(va, vb), np.maximum(va, vb)
-        vma = np.where((rep[vlo] > 0) & (vf <= mother_last[vlo] + carry), rep[vlo], vlo)
-        vmb = np.where((rep[vhi] > 0) & (vf <= mother_last[vhi] + carry), rep[vhi], vhi)
-        sources.append((vf, vlo, vhi, vma, vmb, np.full(vf.size, -1, np.int64)))
-    for sf, slo, shi, sma, smb, sc in sources:
+        sources.append((vf, np.minimum(va, vb), np.maximum(va, vb),
+                        np.full(vf.size, -1, np.int64)))
+    for sf, slo, shi, sc in sources:
+        sma, smb = carried_by(slo, sf), carried_by(shi, sf)
         for x, y in ((slo, shi), (sma, shi), (slo, smb), (sma, smb)):
             ok = x != y
             st_frames.append(sf[ok])
