@@ -245,7 +245,7 @@ def naive(image):
     return segmentation.watershed(s, markers).astype(np.int32)
 
 
-METHODS = {"segtopo": lambda image: seg.segment(image), "naive": naive}
+METHODS = {"segtopo": lambda image: seg.segment(image, return_vertices=True), "naive": naive}
 
 
 # --------------------------------------------------------------------------- scoring
@@ -271,8 +271,12 @@ def _overlaps(gt, pred):
     return inter.tocoo(), ag, ap, ap_cells
 
 
-def score(pred, truth: Truth, diameter) -> dict:
-    """Counts for the F1, the class measures and the CEDH of one image (see the module doc)."""
+def score(pred, truth: Truth, diameter, vertices=None) -> dict:
+    """Counts for the F1, the class measures and the CEDH of one image (see the module doc).
+
+    ``vertices``: the raw-image vertex decisions of ``pred``; the ``*_raw`` counts flag
+    with them (without, they equal the label-only counts).
+    """
     gt = truth.labels
     inter, ag, ap, ap_cells = _overlaps(gt, pred)
     iou = inter.data / (ag[inter.row] + ap_cells[inter.col] - inter.data)
@@ -316,17 +320,26 @@ def score(pred, truth: Truth, diameter) -> dict:
     amb = np.zeros(ap.size, bool)
     n[cells.label] = cells.n_neighbors
     amb[cells.label] = cells.ambiguous_vertex
+    amb_raw = amb
+    if vertices is not None:
+        amb_raw = np.zeros(ap.size, bool)
+        raw = topology.cell_table(pred, vertices=vertices)
+        amb_raw[raw.label] = raw.ambiguous_vertex
     interior = present & ~truth.is_border
     lab = np.flatnonzero(interior)
     m = g_match[lab]
     right = (m > 0) & (n[np.maximum(m, 0)] == truth.n_neighbors[lab])
     flagged = (m > 0) & amb[np.maximum(m, 0)]
+    flagged_raw = (m > 0) & amb_raw[np.maximum(m, 0)]
     edge = near_edge[lab]
     out.update(
         interior=int(lab.size), exact=int(right.sum()), flagged=int(flagged.sum()),
         exact_unflagged=int((right & ~flagged).sum()), unflagged=int((~flagged).sum()),
         exact_edge=int((right & ~flagged & edge).sum()),
         unflagged_edge=int((~flagged & edge).sum()),
+        flagged_raw=int(flagged_raw.sum()),
+        exact_unflagged_raw=int((right & ~flagged_raw).sum()),
+        unflagged_raw=int((~flagged_raw).sum()),
     )
     ours = cells[~cells.is_border].n_neighbors.to_numpy()
     true = truth.n_neighbors[lab]
@@ -344,6 +357,8 @@ def summarise(rows: list[dict]) -> dict:
     res["exact_unflagged"] = s["exact_unflagged"] / max(s["unflagged"], 1)
     res["flagged"] = s["flagged"] / max(s["interior"], 1)
     res["exact_edge"] = s["exact_edge"] / max(s["unflagged_edge"], 1)
+    res["exact_unflagged_raw"] = s["exact_unflagged_raw"] / max(s["unflagged_raw"], 1)
+    res["flagged_raw"] = s["flagged_raw"] / max(s["interior"], 1)
     ours = np.mean([r["hist_ours"] for r in rows], axis=0)
     true = np.mean([r["hist_true"] for r in rows], axis=0)
     res["cedh_l1"] = float(np.abs(ours - true).sum())
@@ -364,7 +379,8 @@ def run(conds, seeds, methods=METHODS, progress=True):
                 t0 = time.perf_counter()
                 pred = method(image)
                 secs[name] += time.perf_counter() - t0
-                per[name].append(score(pred, truth, cond.diameter))
+                pred, vertices = pred if isinstance(pred, tuple) else (pred, None)
+                per[name].append(score(pred, truth, cond.diameter, vertices))
         for name in methods:
             rows.append(dict(condition=cond.name, group=cond.group, method=name,
                              **summarise(per[name]), seconds=secs[name] / seeds))
@@ -372,7 +388,8 @@ def run(conds, seeds, methods=METHODS, progress=True):
             a, b = rows[-len(methods)], rows[-1]
             print(f"[{i + 1}/{len(conds)}] {cond.name:14s} F1 {a['f1']:.3f} (naive {b['f1']:.3f})"
                   f"  exact {a['exact']:.3f} unflagged {a['exact_unflagged']:.3f} "
-                  f"flagged {a['flagged']:.2f}  L1 {a['cedh_l1']:.3f} (naive {b['cedh_l1']:.3f})"
+                  f"flagged {a['flagged']:.2f} | raw: unflagged {a['exact_unflagged_raw']:.3f} "
+                  f"flagged {a['flagged_raw']:.2f}  L1 {a['cedh_l1']:.3f} (naive {b['cedh_l1']:.3f})"
                   f"  edge F1 {a['f1_edge']:.3f} inner {a['f1_inner']:.3f}", flush=True)
     return pd.DataFrame(rows)
 

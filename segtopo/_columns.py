@@ -50,6 +50,19 @@ AMBIGUITY_COLUMNS = (AMBIGUOUS_VERTEX, N_NEIGHBORS_ALT)
 """Columns a cell table measured from a label image adds after :data:`CELL_COLUMNS`: the
 cell is at a four-cell vertex the pixels do not resolve, and its count the other way."""
 
+# four-cell vertex decisions (segment(..., return_vertices=True))
+LABEL_C = "label_c"
+LABEL_D = "label_d"
+SHORT_EDGE = "short_edge"
+SHORT_EDGE_SE = "short_edge_se"
+AMBIGUOUS = "ambiguous"
+
+VERTEX_COLUMNS = (LABEL_A, LABEL_B, LABEL_C, LABEL_D, CONTACT, SHORT_EDGE, SHORT_EDGE_SE,
+                  AMBIGUOUS)
+"""Columns of a vertex-decision table: A, B (``label_a < label_b``) touch by ``contact``
+pixel contacts where C, D (``label_c < label_d``) touch both; ``short_edge`` (px, > 0: the
+image puts the short edge between C and D) with its standard error; ``ambiguous``."""
+
 PAIR_COLUMNS = (LABEL_A, LABEL_B, CONTACT)
 """Columns of a neighbour-pair table (``label_a < label_b``)."""
 

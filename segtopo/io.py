@@ -490,13 +490,89 @@ def ome_label_metadata(axes: str, pixel_size, frame_interval, key: str) -> dict:
     return meta
 
 
+VERTEX_TAG = 65110
+"""Private TIFF tag (ASCII, JSON) holding the vertex decisions of a 2-D label image."""
+
+_VERTEX_FORMAT = "segtopo.vertex_decisions"
+
+
+def _vertex_tags(vertices) -> list:
+    """tifffile ``extratags`` carrying a vertex-decision table as JSON (none for None)."""
+    if vertices is None:
+        return []
+    import json
+
+    from segtopo import _columns as C
+
+    missing = [c for c in C.VERTEX_COLUMNS if c not in vertices.columns]
+    if missing:
+        raise InputError(f"vertex decisions lack the columns {missing}; expected "
+                         f"{list(C.VERTEX_COLUMNS)} (segment(..., return_vertices=True))")
+    ints = [C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D, C.CONTACT]
+    rows = [
+        [*map(int, r[:5]), *(None if not np.isfinite(x) else round(float(x), 4)
+                             for x in r[5:7]), bool(r[7])]
+        for r in vertices[[*ints, C.SHORT_EDGE, C.SHORT_EDGE_SE, C.AMBIGUOUS]].itertuples(
+            index=False, name=None)
+    ]
+    text = json.dumps({"format": _VERTEX_FORMAT, "version": 1,
+                       "columns": list(C.VERTEX_COLUMNS), "rows": rows},
+                      separators=(",", ":"))
+    return [(VERTEX_TAG, "s", 0, text, True)]
+
+
+def read_vertex_decisions(path):
+    """The vertex decisions ``segtopo segment`` stored in a 2-D label TIFF, or None.
+
+    ``segment(image, return_vertices=True)`` decides from the raw image which candidate
+    four-cell vertices are resolved; :func:`write_labels` (``vertices=``) stores that
+    table in the file (private tag :data:`VERTEX_TAG`, JSON), so that
+    ``topology.cell_table(labels, vertices=read_vertex_decisions(path))`` flags as the
+    raw image decided without it. None for a file without them (any other TIFF, a
+    stack, a PNG, a folder), or whose entry cannot be read.
+
+    Returns
+    -------
+    vertices : DataFrame or None
+        Columns :data:`segtopo._columns.VERTEX_COLUMNS`.
+    """
+    import json
+
+    import pandas as pd
+    import tifffile
+
+    from segtopo import _columns as C
+
+    path = Path(path)
+    if not path.is_file() or path.suffix.lower() not in (".tif", ".tiff"):
+        return None
+    try:
+        with tifffile.TiffFile(path) as tif:
+            if len(tif.pages) != 1:
+                return None
+            tag = tif.pages[0].tags.get(VERTEX_TAG)
+            data = None if tag is None else json.loads(tag.value)
+    except (OSError, ValueError, tifffile.TiffFileError):
+        return None
+    if not isinstance(data, dict) or data.get("format") != _VERTEX_FORMAT:
+        return None
+    if data.get("columns") != list(C.VERTEX_COLUMNS):
+        return None
+    table = pd.DataFrame(data["rows"], columns=list(C.VERTEX_COLUMNS))
+    ints = [C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D, C.CONTACT]
+    return table.astype({**dict.fromkeys(ints, np.int64), C.SHORT_EDGE: float,
+                         C.SHORT_EDGE_SE: float, C.AMBIGUOUS: bool})
+
+
 def write_labels(path, labels, *, imagej: bool = True, pixel_size: float | None = None,
-                 frame_interval: float | None = None) -> Path:
+                 frame_interval: float | None = None, vertices=None) -> Path:
     """Write a label image or (T, Y, X) label stack as an integer TIFF, atomically.
 
     The dtype is the smallest of uint16 / uint32 that holds the labels. The pixel size
     (microns) and frame interval (seconds), when given, are written into the file
     (ImageJ tags for uint16, OME for uint32) and read back by :func:`image_info`.
+    ``vertices`` (2-D labels only): the vertex decisions of
+    ``segment(image, return_vertices=True)``, stored for :func:`read_vertex_decisions`.
 
     Examples
     --------
@@ -508,19 +584,23 @@ def write_labels(path, labels, *, imagej: bool = True, pixel_size: float | None 
     ('TYX', 0.25, 180.0)
     """
     labels = check_labels(labels, ndim=(2, 3))
+    if vertices is not None and labels.ndim != 2:
+        raise InputError("vertex decisions are stored with a 2-D label image only")
+    extra = {"extratags": _vertex_tags(vertices)} if vertices is not None else {}
     dtype = np.uint16 if labels.max(initial=0) < 2**16 else np.uint32
     if not imagej and dtype == np.uint16 and pixel_size is None and frame_interval is None:
-        return write_tiff(path, labels.astype(dtype, copy=False))
+        return write_tiff(path, labels.astype(dtype, copy=False), **extra)
     kwargs = _label_tiff_options(labels.ndim, dtype, pixel_size, frame_interval)
-    return write_tiff(path, labels.astype(dtype, copy=False), **kwargs)
+    return write_tiff(path, labels.astype(dtype, copy=False), **kwargs, **extra)
 
 
 def write_label_frames(path, frames, *, n_frames: int, shape, pixel_size: float | None = None,
-                       frame_interval: float | None = None) -> Path:
+                       frame_interval: float | None = None, vertices=None) -> Path:
     """Stream 2-D uint16 label frames into one label TIFF, atomically.
 
     A (T, Y, X) stack when ``n_frames`` > 1, with pixel size and frame interval as in
     :func:`write_labels`. ``frames`` is consumed lazily: one frame is held at a time.
+    ``vertices``: the vertex decisions of a single frame (as :func:`write_labels`).
     """
     import tifffile
 
@@ -529,6 +609,10 @@ def write_label_frames(path, frames, *, n_frames: int, shape, pixel_size: float 
     ndim = 3 if n_frames > 1 else 2
     full = (n_frames, *shape) if ndim == 3 else tuple(shape)
     kwargs = _label_tiff_options(ndim, np.uint16, pixel_size, frame_interval)
+    if vertices is not None:
+        if n_frames != 1:
+            raise InputError("vertex decisions are stored with a 2-D label image only")
+        kwargs["extratags"] = _vertex_tags(vertices)
 
     def pages():
         for lab in frames:

@@ -21,6 +21,7 @@ Everything is vectorised: one pass of array comparisons over the image, then one
 from __future__ import annotations
 
 import itertools
+import warnings
 from collections.abc import Iterable
 
 import numpy as np
@@ -129,7 +130,7 @@ _WINDOW = np.arange(-3, 4)  # offsets (px) around a short contact searched for C
 
 
 def _ambiguous_pairs(lab: np.ndarray, a: np.ndarray, b: np.ndarray, contact: np.ndarray,
-                     top: int, bg: int, max_contact: int):
+                     top: int, bg: int, max_contact: int, resolved=None):
     """The pairs an ambiguous four-cell vertex makes or breaks, from the contact geometry.
 
     ``a < b`` are the neighbour pairs (compact labels) with their ``contact`` lengths.
@@ -142,12 +143,18 @@ def _ambiguous_pairs(lab: np.ndarray, a: np.ndarray, b: np.ndarray, contact: np.
       of four labels, or four labels around a cross of membrane pixels): either diagonal
       pair may share the short edge.
 
+    ``resolved`` (optional): a set of ``(a, b, c, d, contact)`` tuples (compact labels,
+    ``a < b`` touching, ``c < d``) of vertices of the first kind that the raw image
+    resolves as drawn (:func:`vertex_decisions`); those are not ambiguous.
+
     Returns the packed codes of the pairs lost and of the pairs gained under the other
-    resolution (unique, sorted; a pair already in contact is never gained).
+    resolution (unique, sorted; a pair already in contact is never gained), and how many
+    of ``resolved`` matched a vertex of the labels.
     """
     h, w = lab.shape
     codes = np.sort(a.astype(np.int64) * (top + 1) + b)
     lost, gained = [], []
+    matched = 0
     short = contact <= max_contact
     if short.any():
         sa, sb = a[short].astype(np.int64), b[short].astype(np.int64)
@@ -167,8 +174,15 @@ def _ambiguous_pairs(lab: np.ndarray, a: np.ndarray, b: np.ndarray, contact: np.
         four = distinct.sum(1) == 2
         d = near[four, -1]
         c = np.where(near[four] < d[:, None], near[four], 0).max(1)
-        lost.append(scode[four])
-        gained.append(c * (top + 1) + d)
+        keep = np.ones(len(d), bool)
+        if resolved:
+            n_ab = contact[short][order][four]
+            keep = np.array([(int(p), int(q), int(r), int(t), int(n)) not in resolved
+                             for p, q, r, t, n in zip(sa[four], sb[four], c, d, n_ab,
+                                                      strict=True)], bool)
+            matched = int((~keep).sum())
+        lost.append(scode[four][keep])
+        gained.append((c * (top + 1) + d)[keep])
     # four cells at one point: a 2 x 2 block of four labels, or a membrane pixel with
     # four labels around it; the pairs among them not in contact may join
     quads = []
@@ -197,7 +211,35 @@ def _ambiguous_pairs(lab: np.ndarray, a: np.ndarray, b: np.ndarray, contact: np.
     lost = np.unique(np.concatenate(lost)) if lost else np.zeros(0, np.int64)
     gained = np.unique(np.concatenate(gained)) if gained else np.zeros(0, np.int64)
     gained = gained[~_is_pair(codes, gained // (top + 1), gained % (top + 1), top)]
-    return lost, gained
+    return lost, gained, matched
+
+
+class StaleVertexWarning(UserWarning):
+    """Vertex decisions from the raw image that no longer match the label image."""
+
+
+def _resolved_vertices(vertices, uniq, top: int, bg: int):
+    """The vertices of a decision table resolved as drawn, in compact labels.
+
+    Returns ``(set of (a, b, c, d, contact), number of resolved entries given)``; an
+    entry naming a label absent from the image (or the background) cannot match.
+    """
+    if vertices is None or len(vertices) == 0:
+        return set(), 0
+    missing = [c for c in C.VERTEX_COLUMNS if c not in vertices.columns]
+    if missing:
+        raise InputError(f"vertex decisions lack the columns {missing}; expected "
+                         f"{list(C.VERTEX_COLUMNS)} (segment(..., return_vertices=True))")
+    quad = vertices[[C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D]].to_numpy(np.int64)
+    n = vertices[C.CONTACT].to_numpy(np.int64)
+    ok = ~vertices[C.AMBIGUOUS].to_numpy(bool)
+    if uniq is not None:
+        pos = np.clip(np.searchsorted(uniq, quad), 0, len(uniq) - 1)
+        ok &= (uniq[pos] == quad).all(1)
+        quad = pos
+    given = int(ok.sum())
+    ok &= (quad > 0).all(1) & (quad <= top).all(1) & (quad != bg).all(1)
+    return {(*map(int, q), int(k)) for q, k in zip(quad[ok], n[ok], strict=True)}, given
 
 
 def neighbor_pairs(labels, *, background: int = 0, min_contact: int = 1) -> pd.DataFrame:
@@ -384,6 +426,7 @@ def cell_table(
     frame: int = 0,
     pairs: pd.DataFrame | None = None,
     ambiguity_contact: int = 2,
+    vertices: pd.DataFrame | None = None,
 ) -> pd.DataFrame:
     """Return one row per cell: position, size, number of neighbours and border flag.
 
@@ -407,6 +450,13 @@ def cell_table(
         Longest contact (pixel contacts) of two cells at a four-cell vertex that counts as
         ambiguous (the image does not resolve which opposite pair shares the short edge);
         0 turns the ambiguity columns off (all False / equal to ``n_neighbors``).
+    vertices : DataFrame, optional
+        What the raw image says at the four-cell vertices of these labels
+        (``segment(..., return_vertices=True)``, or :func:`segtopo.io.read_vertex_decisions`
+        of a label TIFF written by ``segtopo segment``): a vertex the image resolves as
+        drawn (``ambiguous`` False) is not flagged. Entries that no longer match the
+        labels (edited since) are ignored, with a :class:`StaleVertexWarning`; those
+        vertices, and any without an entry, are judged from the contact geometry.
 
     Returns
     -------
@@ -433,7 +483,9 @@ def cell_table(
     both (the other resolution separates A, B and joins C, D), and four cells meeting at a
     point with no pair across it touching (either diagonal pair may join). A cell whose
     vertices go both ways can keep its count under the other resolution while being
-    flagged.
+    flagged. With ``vertices``, the raw image decides the first kind where it can
+    (``segtopo.segment.vertices``: the short edge fitted from the membrane ridges, resolved
+    when it is at least ``k`` standard errors long).
     """
     labels, background = _prepare(labels, background)
     if pixel_size is not None:
@@ -475,8 +527,14 @@ def cell_table(
     n_lost = np.zeros(ids.size, np.int64)
     n_gained = np.zeros(ids.size, np.int64)
     if ambiguity_contact:
-        lost, gained = _ambiguous_pairs(lab, a, b, pairs[C.CONTACT].to_numpy(), top, bg,
-                                        int(ambiguity_contact))
+        resolved, n_given = _resolved_vertices(vertices, uniq, top, bg)
+        lost, gained, matched = _ambiguous_pairs(lab, a, b, pairs[C.CONTACT].to_numpy(), top,
+                                                 bg, int(ambiguity_contact), resolved)
+        if matched < n_given:
+            warnings.warn(StaleVertexWarning(
+                f"{n_given - matched} of {n_given} vertex decisions from the raw image no "
+                "longer match the labels (edited since they were segmented?); those vertices "
+                "are judged from the contact geometry"), stacklevel=2)
         for codes, out in ((lost, n_lost), (gained, n_gained)):
             ends = np.concatenate([codes // (top + 1), codes % (top + 1)])
             out += np.bincount(ends, minlength=top + 1)[ids]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
 from segtopo._validate import InputError
@@ -115,10 +116,17 @@ def _segment(args: argparse.Namespace) -> int:
         extra["edge_slivers"] = False
     frames = io.iter_frames(args.image, axes=args.axes, projection=args.projection,
                             channel=args.channel)
+    single = info.n_frames == 1
+    decided = []  # one image: the raw image's vertex decisions go into the label TIFF
+
     def labelled():
         for n, frame in enumerate(progress(frames, total=info.n_frames, label=cmd)):
             with about(args.image):
-                labels = segment.segment(frame, cell_diameter=diameter, **extra)
+                labels = segment.segment(frame, cell_diameter=diameter,
+                                         return_vertices=single, **extra)
+            if single:
+                labels, vertices = labels
+                decided.append(vertices)
             n_cells = int(labels.max(initial=0))
             if n_cells == 0:
                 raise InputError(_no_cells(args, frame, n, diameter, extra))
@@ -132,8 +140,12 @@ def _segment(args: argparse.Namespace) -> int:
             yield labels
 
     shape = (info.shape[info.axes.index("Y")], info.shape[info.axes.index("X")])
-    io.write_label_frames(args.output, labelled(), n_frames=info.n_frames, shape=shape,
-                          pixel_size=pixel_size, frame_interval=info.frame_interval)
+    pages = labelled()
+    if single:  # the decisions must be known before the file is opened
+        pages = iter([next(pages)])
+    io.write_label_frames(args.output, pages, n_frames=info.n_frames, shape=shape,
+                          pixel_size=pixel_size, frame_interval=info.frame_interval,
+                          vertices=decided[0] if single else None)
     n = info.n_frames
     print(f"wrote {args.output} ({n} frame{'s' if n > 1 else ''})")
     return 0
@@ -209,11 +221,20 @@ def _measure(args: argparse.Namespace) -> int:
     frames = _inputs.without_outside(frames, background=args.background, path=args.labels,
                                      command=cmd)
     background = _inputs.background_for(args.background)
+    vertices = io.read_vertex_decisions(args.labels) if guess.kind != "membrane" else None
     first = None
     tables = []
     for t, labels in enumerate(progress(frames, total=n_frames, label=cmd)):
-        cells = topology.cell_table(labels, background=background,
-                                    min_contact=args.min_contact, pixel_size=pixel_size, frame=t)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", topology.StaleVertexWarning)
+            cells = topology.cell_table(labels, background=background,
+                                        min_contact=args.min_contact, pixel_size=pixel_size,
+                                        frame=t, vertices=vertices if t == 0 else None)
+        for w in caught:
+            if issubclass(w.category, topology.StaleVertexWarning):
+                _inputs.say(cmd, f"{args.labels}: {w.message}", level="warning")
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         if len(cells) == 0:
             raise InputError(
                 f"{args.labels}: frame {t} has no cells (only 0 / background); check that it "

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+import pandas as pd
 
 from segtopo._validate import (
     InputError,
@@ -25,7 +26,7 @@ from segtopo.segment._shared import _blur, _relabel_sequential, _to_pixels
 from segtopo.segment.corrections import _apply_corrections, _check_correction
 from segtopo.segment.diameter import estimate_cell_diameter
 from segtopo.segment.slivers import _split_edge_slivers, _split_needed_slivers
-from segtopo.segment.vertices import _resolve_vertices
+from segtopo.segment.vertices import _resolve_vertices, _vertex_decisions
 from segtopo.segment.watershed import (
     _FINE_REL,
     _LINE_FRAC,
@@ -73,7 +74,8 @@ def segment(
     edge_slivers: bool | Literal["interior"] | None = None,
     watershed_line: bool = False,
     resolve_vertices: bool = False,
-) -> np.ndarray:
+    return_vertices: bool = False,
+) -> np.ndarray | tuple[np.ndarray, pd.DataFrame]:
     """Segment a membrane image into cells with a seeded watershed.
 
     Parameters
@@ -164,11 +166,20 @@ def segment(
         polygon classes on synthetic tissues, leaves the embryo F1 unchanged but moves
         its CEDH away from the manual one, L1 0.054 / 0.037 -> 0.063 / 0.050; about 1 s
         per 10,000 cells).
+    return_vertices : bool
+        Also return what the image says at the four-cell vertices the labels draw with a
+        contact of 1-2 pixels (:func:`segtopo.segment.vertices._vertex_decisions`): a
+        table with :data:`segtopo._columns.VERTEX_COLUMNS`, one row per vertex, which
+        ``topology.cell_table(labels, vertices=...)`` uses to flag only the vertices the
+        image does not resolve, and which ``segtopo segment`` stores in the label TIFF
+        (:func:`segtopo.io.write_labels`). Empty with ``watershed_line``.
 
     Returns
     -------
     labels : (M, N) ndarray of int32
         0 = membrane / background, cells numbered 1..n.
+    vertices : DataFrame
+        Only with ``return_vertices``.
 
     Raises
     ------
@@ -184,7 +195,22 @@ def segment(
     >>> labels.dtype, labels.shape, int(labels.max())
     (dtype('int32'), (120, 150), 20)
     """
-    return _segment_image(**locals())[0]
+    options = locals()
+    want = options.pop("return_vertices")
+    labels, (_, _, lines) = _segment_image(**options)
+    if not want:
+        return labels
+    raw = np.asarray(image, dtype=np.float32)
+    if lines:  # no direct contacts: nothing to decide
+        return labels, _vertex_decisions(np.zeros((1, 1), np.int32), raw[:1, :1], 3.0)
+    return labels, _vertex_decisions(labels, -raw if invert else raw, _label_diameter(labels))
+
+
+def _label_diameter(labels: np.ndarray) -> float:
+    """Diameter (px) of a disc of the median cell area of ``labels``."""
+    area = np.bincount(labels.ravel())[1:]
+    area = area[area > 0]
+    return float(2.0 * np.sqrt(np.median(area) / np.pi)) if area.size else 3.0
 
 
 def _segment_image(
@@ -397,4 +423,4 @@ def _segment_defaults() -> dict:
     import inspect
 
     return {k: p.default for k, p in inspect.signature(segment).parameters.items()
-            if p.kind is p.KEYWORD_ONLY}
+            if p.kind is p.KEYWORD_ONLY and k != "return_vertices"}

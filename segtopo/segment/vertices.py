@@ -11,14 +11,19 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pandas as pd
 from scipy import ndimage as ndi
 
-from segtopo.segment._shared import _contact_pairs
+from segtopo import _columns as C
+from segtopo.segment._shared import _blur, _contact_pairs
 
 _VERTEX_KEEP = 0.0  # px: an A-B contact at a 4-cell vertex goes when the C-D offset exceeds this
 _VERTEX_JOIN = 0.5  # px: ... and C-D are made to touch when it exceeds this
 _VERTEX_REACH = 0.6  # edges around a four-cell vertex are fitted up to diameter x this from it
 _VERTEX_INNER = 1.5  # px: ... and from this distance on (closer, the vertex blurs them)
+_SHIFT_PER_PX = 0.7  # the edge-line offset at a vertex per px of short edge (geometry)
+_RAW_SIGMA = 0.06  # x diameter: smoothing of the raw image the vertex edges are fitted on
+_RESOLVED_SE = 3.0  # a vertex is resolved as drawn when its A-B edge is >= this many se long
 
 
 def _short_contacts(lab: np.ndarray, max_contact: int):
@@ -67,12 +72,15 @@ def _fit_line(pts: np.ndarray, weights=None):
 _PROFILE = np.linspace(-2.0, 2.0, 17)  # offsets (px) across an edge searched for the ridge
 
 
-def _ridge_line(g: np.ndarray, pts: np.ndarray):
+def _ridge_line(g: np.ndarray, pts: np.ndarray, at=None):
     """Line of the membrane ridge near the boundary points ``pts`` (K, 2), sub-pixel.
 
     Starts from the line through the pixel boundary, moves every point to the ridge
     maximum of ``g`` along the normal (within 2 px, parabolic refinement) and re-fits,
-    weighting points by the ridge height; twice.
+    weighting points by the ridge height; twice. With ``at`` (a point), also returns the
+    variance of the line's offset there, from the scatter of the ridge points about the
+    line (weighted least squares: the centroid's variance plus the slope's, times the
+    squared distance along the line from the centroid to ``at``).
     """
     m, u = _fit_line(pts)
     step = _PROFILE[1] - _PROFILE[0]
@@ -87,11 +95,22 @@ def _ridge_line(g: np.ndarray, pts: np.ndarray):
         curv = f0 - 2 * f1 + f2
         off = np.where(curv < 0, 0.5 * (f0 - f2) / np.where(curv < 0, curv, -1.0), 0.0)
         t = _PROFILE[k] + off * step
-        m, u = _fit_line(pts + t[:, None] * n, np.maximum(f1, 1e-6))
-    return m, u
+        ridge, w = pts + t[:, None] * n, np.maximum(f1, 1e-6)
+        m, u = _fit_line(ridge, w)
+    if at is None:
+        return m, u
+    q = ridge - m
+    along, across = q @ u, q @ np.array([-u[1], u[0]])
+    w = w / w.sum()
+    dof = max(len(pts) - 2, 1)
+    s2 = float((w * across**2).sum()) * len(pts) / dof  # residual variance per point
+    s0 = float((np.asarray(at) - m) @ u)
+    var = s2 * ((w**2).sum() + s0**2 * (w**2 * along**2).sum()
+                / max(float((w * along**2).sum()) ** 2, 1e-12))
+    return m, u, var
 
 
-def _vertex_shift(g, win, y0, x0, abcd, centre, reach):
+def _vertex_shift(g, win, y0, x0, abcd, centre, reach, se=False):
     """Signed sub-pixel offset of the edges around a four-cell vertex; > 0 favours C-D.
 
     ``win`` is a window of the labels with origin ``(y0, x0)``; A, B touch at the vertex
@@ -115,17 +134,19 @@ def _vertex_shift(g, win, y0, x0, abcd, centre, reach):
     near = (near >= _VERTEX_INNER) & (near <= reach)
     in_b = win == b
     towards_b = np.array([yy[in_b].mean(), xx[in_b].mean()])
-    off = {}
+    off, var = {}, 0.0
     for p, q in ((a, c), (a, d), (b, c), (b, d)):
         sel = near & (((pa == p) & (pb == q)) | ((pa == q) & (pb == p)))
         if sel.sum() < 3:
             return None
-        m, u = _ridge_line(g, np.c_[my[sel], mx[sel]])
+        m, u, v = _ridge_line(g, np.c_[my[sel], mx[sel]], at=centre)
         n = np.array([-u[1], u[0]])
         if n @ (towards_b - m) < 0:
             n = -n
         off[p, q] = n @ (m - centre)
-    return 0.5 * (off[b, d] - off[a, c] + off[b, c] - off[a, d])
+        var += 0.25 * v
+    shift = 0.5 * (off[b, d] - off[a, c] + off[b, c] - off[a, d])
+    return (shift, float(np.sqrt(var))) if se else shift
 
 
 def _touch(win: np.ndarray, p: int, q: int) -> bool:
@@ -182,16 +203,15 @@ def _has_pair(codes: np.ndarray, p: np.ndarray, q: np.ndarray, top: int) -> np.n
     return codes[pos] == key
 
 
-def _four_cell_vertices(lab: np.ndarray, a, b, cy, cx, codes):
+def _four_cell_vertices(lab: np.ndarray, a, b, cy, cx, codes, off=np.arange(-2, 4)):
     """The short contacts A-B that sit at a vertex of exactly four cells.
 
-    For each pair, the labels within 2-3 px of its contact that touch both A and B are
-    collected (all pairs at once); the pair is kept when there are exactly two, C and D.
-    Returns the indices of the kept pairs and their C, D.
+    For each pair, the labels at ``off`` (2-3 px) from its contact that touch both A and
+    B are collected (all pairs at once); the pair is kept when there are exactly two, C
+    and D. Returns the indices of the kept pairs and their C, D.
     """
     h, w = lab.shape
     top = int(lab.max(initial=0)) + 1
-    off = np.arange(-2, 4)
     ys = np.clip(np.floor(cy).astype(np.int64)[:, None] + off, 0, h - 1)
     xs = np.clip(np.floor(cx).astype(np.int64)[:, None] + off, 0, w - 1)
     near = lab[ys[:, :, None], xs[:, None, :]].reshape(len(a), -1).astype(np.int64)
@@ -254,3 +274,59 @@ def _resolve_vertices(lab: np.ndarray, g: np.ndarray, diameter: float):
         if new is not None:
             sub[...] = new
     return out
+
+
+def _vertex_evidence(lab: np.ndarray, g: np.ndarray, diameter: float, max_contact: int = 2):
+    """What the ridge map says at every candidate four-cell vertex of ``lab``.
+
+    Candidates are those of :func:`segtopo.topology.cell_table`'s contact rule: A, B
+    touching by 1-2 pixel contacts next to exactly two cells C, D (within 3 px) that
+    touch both. Returns ``(abcd, contact, shift, se)``: the (K, 4) labels (``a < b`` the
+    touching pair, ``c < d``), the A-B contact count, :func:`_vertex_shift` (> 0: the
+    image puts the short edge between C and D) and its standard error (NaN where an
+    edge has too few boundary pixels to fit).
+    """
+    a, b, cy, cx, start, stop, ia, ib, codes = _short_contacts(lab, max_contact)
+    empty = np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    if len(a) == 0:
+        return empty
+    ks, cs, ds = _four_cell_vertices(lab, a, b, cy, cx, codes, off=np.arange(-3, 4))
+    reach = max(6, int(round(diameter * _VERTEX_REACH)))
+    shift = np.full(len(ks), np.nan)
+    se = np.full(len(ks), np.nan)
+    for i, (k, c, d) in enumerate(zip(ks, cs, ds, strict=True)):
+        ya, xa = int(np.floor(cy[k])), int(np.floor(cx[k]))
+        y0, x0 = max(0, ya - reach), max(0, xa - reach)
+        win = lab[y0 : ya + reach + 2, x0 : xa + reach + 2]
+        fit = _vertex_shift(g, win, y0, x0, (a[k], b[k], c, d), (cy[k], cx[k]), reach, se=True)
+        if fit is not None:
+            shift[i], se[i] = fit
+    abcd = np.c_[a[ks], b[ks], np.minimum(cs, ds), np.maximum(cs, ds)].astype(np.int64)
+    return abcd, (stop - start)[ks].astype(np.int64), shift, se
+
+
+def _vertex_decisions(lab: np.ndarray, image: np.ndarray, diameter: float) -> pd.DataFrame:
+    """Which candidate four-cell vertices of ``lab`` the membrane ``image`` resolves.
+
+    The edges are fitted on ``image`` (float32, bright membranes) smoothed by a Gaussian
+    of ``_RAW_SIGMA`` x ``diameter`` (at least 0.7 px): measured on the family, that
+    follows the true short edges better than the fine pass's ridge map, whose
+    surround subtraction and smoothing pull the ridges near a vertex towards the layout
+    the watershed drew.
+
+    For every candidate (see :func:`_vertex_evidence`) the short edge is estimated as
+    ``shift / 0.7`` with its standard error; the vertex is resolved as drawn
+    (``ambiguous`` False) when the image shows the A-B edge the labels draw, at least
+    ``_RESOLVED_SE`` standard errors long. Otherwise (short edge within noise of zero,
+    the image putting it between C and D, or too few boundary pixels to fit) it stays
+    ambiguous. Returns a table with :data:`segtopo._columns.VERTEX_COLUMNS`.
+    """
+    g = _blur(np.ascontiguousarray(image, dtype=np.float32), max(0.7, _RAW_SIGMA * diameter))
+    abcd, contact, shift, se = _vertex_evidence(lab, g, diameter)
+    length, length_se = shift / _SHIFT_PER_PX, se / _SHIFT_PER_PX
+    resolved = np.isfinite(shift) & (length <= -_RESOLVED_SE * length_se)
+    return pd.DataFrame({
+        C.LABEL_A: abcd[:, 0], C.LABEL_B: abcd[:, 1], C.LABEL_C: abcd[:, 2],
+        C.LABEL_D: abcd[:, 3], C.CONTACT: contact, C.SHORT_EDGE: length,
+        C.SHORT_EDGE_SE: length_se, C.AMBIGUOUS: ~resolved,
+    })
