@@ -6,7 +6,9 @@ Targets (issue 2):
   ``cedh`` takes at most 1.5 x the time of one bare ``skimage.segmentation.watershed``
   call on the same image (the reference is measured in the same run, interleaved with
   ours; the best of ``--repeat`` runs of each is kept);
-* the ambiguity layer of the cell table (issue 13) adds at most 10 % to that path;
+* the ambiguity layer (issue 13) adds at most 10 % to that path: the cell table's
+  contact-geometry flags, and with the raw image the vertex decisions of
+  ``segment(..., return_vertices=True)`` plus the cell table that uses them;
 * peak memory of streaming a T-frame stack through ``segment_stack`` does not grow with
   T (tracemalloc peak, T = 2 and T = 8 frames generated lazily).
 
@@ -99,7 +101,19 @@ def main(argv=None):
     t_plain = min(timed(lambda: topology.cell_table(labels, ambiguity_contact=0))[0]
                   for _ in range(3))
     t_amb = min(timed(lambda: topology.cell_table(labels))[0] for _ in range(3))
+    # ... and its raw-image part: the vertex decisions segment(..., return_vertices=True)
+    # adds, and the cell table that uses them (what `segtopo segment` + `measure` run)
+    from segtopo.segment.frame import _label_diameter
+    from segtopo.segment.vertices import _vertex_decisions
+
+    raw = image.astype(np.float32)
+    t_vert, vertices = min((timed(lambda: _vertex_decisions(labels, raw,
+                                                            _label_diameter(labels)))
+                            for _ in range(3)), key=lambda r: r[0])
+    t_amb_raw = min(timed(lambda: topology.cell_table(labels, vertices=vertices))[0]
+                    for _ in range(3))
     amb_share = (t_amb - t_plain) / (t_ours - t_amb + t_plain)
+    raw_share = (t_amb_raw - t_plain + t_vert) / (t_ours - t_amb + t_plain)
     ratio = t_ours / t_ref
     print(f"skimage watershed(image), bare : {t_ref:6.2f} s")
     print(f"segment + cell_table + cedh    : {t_ours:6.2f} s  -> ratio {ratio:.2f} "
@@ -109,6 +123,10 @@ def main(argv=None):
     print(f"ambiguity layer: cell_table {t_amb:.3f} s with it, {t_plain:.3f} s without "
           f"-> +{100 * amb_share:.1f} % of the path without it (target <= 10 %); "
           f"{int(cells.ambiguous_vertex.sum())} cells flagged")
+    n_raw = int(topology.cell_table(labels, vertices=vertices).ambiguous_vertex.sum())
+    print(f"raw-image vertex decisions: {t_vert:.3f} s for {len(vertices)} vertices, cell_table "
+          f"with them {t_amb_raw:.3f} s -> the layer adds +{100 * raw_share:.1f} % "
+          f"(target <= 10 %); {n_raw} cells flagged")
 
     peaks = {t: stack_peak(t) for t in (2, 8)}
     growth = peaks[8] / peaks[2]
@@ -124,6 +142,8 @@ def main(argv=None):
         ("cedh_s", t_cedh),
         ("cell_table_without_ambiguity_s", t_plain),
         ("ambiguity_share_of_path", amb_share),
+        ("vertex_decisions_s", t_vert),
+        ("ambiguity_raw_share_of_path", raw_share),
         ("cells_found", float(labels.max())),
         ("cells_true", float(truth.max())),
         ("stack_peak_T2_MB", peaks[2]),

@@ -25,7 +25,11 @@ both), pooled over the seeds:
   number of neighbours; ``exact_unflagged``: the same over the cells whose matched cell is
   not flagged ``ambiguous_vertex`` (unmatched cells count as misses); ``flagged``: the share
   flagged; ``exact_edge``: ``exact_unflagged`` for interior cells within one diameter of
-  the edge;
+  the edge. These flag from the label image alone (``cell_table(labels)``, what
+  ``segtopo measure`` does without the raw image); ``exact_unflagged_raw`` /
+  ``flagged_raw``: the same with the raw image's vertex decisions
+  (``segment(image, return_vertices=True)`` -> ``cell_table(labels, vertices=...)``, what
+  ``segtopo segment`` + ``segtopo measure`` do), in the same run (naive: label-only);
 * ``cedh_l1``: sum over classes 4..9 of |CEDH of our interior cells - true CEDH|.
 
 Truth classes: exact Voronoi geometry (``synthetic.voronoi_tissue``); for the mixtures, a
@@ -388,8 +392,9 @@ def run(conds, seeds, methods=METHODS, progress=True):
             a, b = rows[-len(methods)], rows[-1]
             print(f"[{i + 1}/{len(conds)}] {cond.name:14s} F1 {a['f1']:.3f} (naive {b['f1']:.3f})"
                   f"  exact {a['exact']:.3f} unflagged {a['exact_unflagged']:.3f} "
-                  f"flagged {a['flagged']:.2f} | raw: unflagged {a['exact_unflagged_raw']:.3f} "
-                  f"flagged {a['flagged_raw']:.2f}  L1 {a['cedh_l1']:.3f} (naive {b['cedh_l1']:.3f})"
+                  f"flagged {a['flagged']:.2f} | raw: unflagged "
+                  f"{a['exact_unflagged_raw']:.3f} flagged {a['flagged_raw']:.2f}"
+                  f"  L1 {a['cedh_l1']:.3f} (naive {b['cedh_l1']:.3f})"
                   f"  edge F1 {a['f1_edge']:.3f} inner {a['f1_inner']:.3f}", flush=True)
     return pd.DataFrame(rows)
 
@@ -416,13 +421,15 @@ def markdown(table: pd.DataFrame) -> str:
     """The README table: one row per condition, segtopo with the naive baseline beside it."""
     ours = table[table.method == "segtopo"].set_index("condition")
     base = table[table.method == "naive"].set_index("condition")
-    lines = ["| condition | F1 (naive) | F1 edge / inner | exact class | exact, unflagged | "
-             "flagged | CEDH L1 (naive) |", "|---|---|---|---|---|---|---|"]
+    lines = ["| condition | F1 (naive) | F1 edge / inner | exact class | exact, unflagged: "
+             "raw image (label-only) | flagged: raw image (label-only) | CEDH L1 (naive) |",
+             "|---|---|---|---|---|---|---|"]
     for c in ours.index:
         o, b = ours.loc[c], base.loc[c]
         mark = " **<**" if o.f1 < b.f1 else ""
         lines.append(f"| {c} | {o.f1:.3f} ({b.f1:.3f}){mark} | {o.f1_edge:.3f} / {o.f1_inner:.3f} "
-                     f"| {o.exact:.3f} | {o.exact_unflagged:.3f} | {o.flagged:.2f} "
+                     f"| {o.exact:.3f} | {o.exact_unflagged_raw:.3f} ({o.exact_unflagged:.3f}) "
+                     f"| {o.flagged_raw:.2f} ({o.flagged:.2f}) "
                      f"| {o.cedh_l1:.3f} ({b.cedh_l1:.3f}) |")
     return "\n".join(lines)
 

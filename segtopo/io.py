@@ -497,7 +497,7 @@ _VERTEX_FORMAT = "segtopo.vertex_decisions"
 
 
 def _vertex_tags(vertices) -> list:
-    """tifffile ``extratags`` carrying a vertex-decision table as JSON (none for None)."""
+    """Tifffile ``extratags`` carrying a vertex-decision table as JSON (none for None)."""
     if vertices is None:
         return []
     import json

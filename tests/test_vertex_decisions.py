@@ -156,3 +156,12 @@ def test_vertex_table_checks():
     _, v = segment.segment(np.zeros((40, 40), np.uint8) + np.eye(40, dtype=np.uint8) * 200,
                            cell_diameter=10, watershed_line=True, return_vertices=True)
     assert list(v.columns) == list(C.VERTEX_COLUMNS) and len(v) == 0
+
+
+def test_a_shorter_contact_bound_is_not_read_as_stale():
+    t, img = _rendered(6, shape=(200, 240))
+    lab, v = segment.segment(img, return_vertices=True)
+    assert (v.contact == 2).any()
+    one = topology.cell_table(lab, vertices=v, ambiguity_contact=1)  # no warning
+    assert (one.ambiguous_vertex <= topology.cell_table(lab, ambiguity_contact=1)
+            .ambiguous_vertex).all()

@@ -114,6 +114,10 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    of interior classes with the manual labels 0.831 -> 0.828). At the default SNR of
    4 the sub-pixel evidence is weak (edges
    shorter than about 0.3 px are not resolved), so this is off by default.
+   Without changing the labels, ``return_vertices=True`` fits the same four edges on the
+   lightly smoothed raw image for every candidate vertex and says which ones the image
+   resolves as drawn (the A-B edge at least 3 standard errors long); ``topology.cell_table``
+   then flags only the others (``segtopo segment`` stores this in the label TIFF).
 
 Manual-correction masks
 -----------------------

@@ -64,12 +64,14 @@ def _contact_pairs(lab: np.ndarray):
     """
     h, w = lab.shape
     flat = lab.ravel()
-    idx = np.arange(lab.size, dtype=np.int64).reshape(h, w)
-    ia = np.concatenate([idx[:, :-1].ravel(), idx[:-1, :].ravel()])
-    ib = np.concatenate([idx[:, 1:].ravel(), idx[1:, :].ravel()])
-    la, lb = flat[ia], flat[ib]
-    keep = (la != lb) & (la > 0) & (lb > 0)
-    return la[keep], lb[keep], ia[keep], ib[keep]
+    # horizontal contacts, then vertical ones, each in row-major order
+    r, c = np.nonzero((lab[:, :-1] != lab[:, 1:]) & (lab[:, :-1] > 0) & (lab[:, 1:] > 0))
+    ha = r.astype(np.int64) * w + c
+    r, c = np.nonzero((lab[:-1] != lab[1:]) & (lab[:-1] > 0) & (lab[1:] > 0))
+    va = r.astype(np.int64) * w + c
+    ia = np.concatenate([ha, va])
+    ib = np.concatenate([ha + 1, va + w])
+    return flat[ia], flat[ib], ia, ib
 
 
 def _merge_groups(n_labels: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,7 +1,10 @@
 """Four-cell vertices (step 8 of :mod:`segtopo.segment`): 1-2 pixel contacts re-decided.
 
 The four edges around the vertex are fitted as sub-pixel ridge lines; their offsets say
-which pair of cells touches.
+which pair of cells touches. :func:`_resolve_vertices` redraws the labels from that
+(``resolve_vertices=True``); :func:`_vertex_decisions` leaves them and says which vertices
+the raw image resolves (``segment(..., return_vertices=True)``, read by
+``topology.cell_table(vertices=...)``).
 
 Imports: ``segtopo.segment._shared`` only; never ``pipeline``, ``cli`` or ``report``.
 """
@@ -26,16 +29,14 @@ _RAW_SIGMA = 0.06  # x diameter: smoothing of the raw image the vertex edges are
 _RESOLVED_SE = 3.0  # a vertex is resolved as drawn when its A-B edge is >= this many se long
 
 
-def _short_contacts(lab: np.ndarray, max_contact: int):
-    """Pairs of cells touching by at most ``max_contact`` pixel contacts.
+def _sorted_contacts(lab: np.ndarray):
+    """Every pixel contact of two cells, grouped by pair.
 
-    Returns ``(a, b, cy, cx, start, stop, ia, ib, codes)``: the pairs, the mean position
-    of their contacts (midpoints of the two pixels), the slice ``start:stop`` of each
-    pair into the flat pixel indices ``ia`` (the pixel of ``a``) / ``ib`` (of ``b``) of
-    its contacts, and the sorted packed codes ``lo * (top + 1) + hi`` of every touching
-    pair (for look-ups).
+    Returns ``(ia, ib, codes, first, counts, top)``: the flat indices of the two pixels
+    of each contact (``ia`` in the lower label), sorted by the pair's packed code
+    ``lo * (top + 1) + hi``; the sorted unique ``codes``, and the slice
+    ``first:first + counts`` of each into ``ia`` / ``ib``.
     """
-    h, w = lab.shape
     top = int(lab.max(initial=0))
     la, lb, ia, ib = _contact_pairs(lab)
     swap = la > lb
@@ -45,49 +46,79 @@ def _short_contacts(lab: np.ndarray, max_contact: int):
     order = np.argsort(code, kind="stable")
     code, ia, ib = code[order], ia[order], ib[order]
     codes, first, counts = np.unique(code, return_index=True, return_counts=True)
+    return ia, ib, codes, first, counts, top
+
+
+def _short_contacts(lab: np.ndarray, max_contact: int, contacts=None):
+    """Pairs of cells touching by at most ``max_contact`` pixel contacts.
+
+    Returns ``(a, b, cy, cx, start, stop, ia, ib, codes)``: the pairs, the mean position
+    of their contacts (midpoints of the two pixels), the slice ``start:stop`` of each
+    pair into the flat pixel indices ``ia`` (the pixel of ``a``) / ``ib`` (of ``b``) of
+    its contacts, and the sorted packed codes ``lo * (top + 1) + hi`` of every touching
+    pair (for look-ups). ``contacts``: :func:`_sorted_contacts` of ``lab``, if at hand.
+    """
+    w = lab.shape[1]
+    ia, ib, codes, first, counts, top = contacts or _sorted_contacts(lab)
     short = counts <= max_contact
-    my = (ia // w + ib // w) / 2.0
-    mx = (ia % w + ib % w) / 2.0
-    cum_y = np.concatenate([[0.0], np.cumsum(my)])
-    cum_x = np.concatenate([[0.0], np.cumsum(mx)])
     start, stop = first[short], first[short] + counts[short]
     n = counts[short]
-    cy = (cum_y[stop] - cum_y[start]) / n
-    cx = (cum_x[stop] - cum_x[start]) / n
+    pick = np.repeat(start, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+    my = (ia[pick] // w + ib[pick] // w) / 2.0
+    mx = (ia[pick] % w + ib[pick] % w) / 2.0
+    group = np.repeat(np.arange(len(n)), n)
+    cy = np.bincount(group, my, len(n)) / np.maximum(n, 1)
+    cx = np.bincount(group, mx, len(n)) / np.maximum(n, 1)
     a, b = codes[short] // (top + 1), codes[short] % (top + 1)
     return a, b, cy, cx, start, stop, ia, ib, codes
+
+
+def _fit_lines(pts: np.ndarray, w: np.ndarray, seg: np.ndarray, n: int):
+    """Weighted total-least-squares lines through the points of each segment at once.
+
+    ``pts`` (K, 2), weights ``w`` (K,), ``seg`` (K,) the segment (0..n-1) of each point.
+    Returns ``(m, u)``, (n, 2) each: a point (the weighted centroid) and the unit
+    direction (principal axis of the weighted 2 x 2 scatter) of every segment's line.
+    """
+    sw = np.maximum(np.bincount(seg, w, n), 1e-300)
+    m = np.c_[np.bincount(seg, w * pts[:, 0], n), np.bincount(seg, w * pts[:, 1], n)]
+    m /= sw[:, None]
+    q = pts - m[seg]
+    syy = np.bincount(seg, w * q[:, 0] ** 2, n)
+    sxx = np.bincount(seg, w * q[:, 1] ** 2, n)
+    sxy = np.bincount(seg, w * q[:, 0] * q[:, 1], n)
+    angle = 0.5 * np.arctan2(2 * sxy, syy - sxx)
+    return m, np.c_[np.cos(angle), np.sin(angle)]
 
 
 def _fit_line(pts: np.ndarray, weights=None):
     """Total-least-squares line through ``pts`` (K, 2): (point, unit direction)."""
     w = np.ones(len(pts)) if weights is None else weights
-    m = (pts * w[:, None]).sum(0) / w.sum()
-    q = pts - m
-    syy, sxx = (w * q[:, 0] ** 2).sum(), (w * q[:, 1] ** 2).sum()
-    sxy = (w * q[:, 0] * q[:, 1]).sum()
-    angle = 0.5 * np.arctan2(2 * sxy, syy - sxx)  # principal axis of the 2 x 2 scatter
-    return m, np.array([np.cos(angle), np.sin(angle)])
+    m, u = _fit_lines(pts, w, np.zeros(len(pts), np.int64), 1)
+    return m[0], u[0]
 
 
 _PROFILE = np.linspace(-2.0, 2.0, 17)  # offsets (px) across an edge searched for the ridge
 
 
-def _ridge_line(g: np.ndarray, pts: np.ndarray, at=None):
-    """Line of the membrane ridge near the boundary points ``pts`` (K, 2), sub-pixel.
+def _ridge_lines(g: np.ndarray, pts: np.ndarray, seg: np.ndarray, n: int, at=None):
+    """Lines of the membrane ridge near the boundary points of each segment, sub-pixel.
 
-    Starts from the line through the pixel boundary, moves every point to the ridge
-    maximum of ``g`` along the normal (within 2 px, parabolic refinement) and re-fits,
-    weighting points by the ridge height; twice. With ``at`` (a point), also returns the
-    variance of the line's offset there, from the scatter of the ridge points about the
-    line (weighted least squares: the centroid's variance plus the slope's, times the
-    squared distance along the line from the centroid to ``at``).
+    ``pts`` (K, 2) are boundary points, ``seg`` (K,) their segment (one edge each,
+    0..n-1). Starts from the line through each edge's pixel boundary, moves every point
+    to the ridge maximum of ``g`` along the normal (within 2 px, parabolic refinement)
+    and re-fits, weighting points by the ridge height; twice; all edges at once. With
+    ``at`` ((n, 2), a point per edge), also returns the variance of each line's offset
+    there, from the scatter of its ridge points about the line (weighted least squares:
+    the centroid's variance plus the slope's, times the squared distance along the line
+    from the centroid to ``at``). Returns ``(m, u)`` or ``(m, u, var)``, (n, ...) each.
     """
-    m, u = _fit_line(pts)
+    m, u = _fit_lines(pts, np.ones(len(pts)), seg, n)
     step = _PROFILE[1] - _PROFILE[0]
     idx = np.arange(len(pts))
     for _ in range(2):
-        n = np.array([-u[1], u[0]])
-        s = pts[:, None, :] + _PROFILE[None, :, None] * n
+        nrm = np.c_[-u[:, 1], u[:, 0]][seg]
+        s = pts[:, None, :] + _PROFILE[None, :, None] * nrm[:, None, :]
         v = ndi.map_coordinates(g, [s[..., 0].ravel(), s[..., 1].ravel()], order=1,
                                 mode="nearest").reshape(s.shape[:2])
         k = np.clip(v.argmax(1), 1, len(_PROFILE) - 2)
@@ -95,22 +126,30 @@ def _ridge_line(g: np.ndarray, pts: np.ndarray, at=None):
         curv = f0 - 2 * f1 + f2
         off = np.where(curv < 0, 0.5 * (f0 - f2) / np.where(curv < 0, curv, -1.0), 0.0)
         t = _PROFILE[k] + off * step
-        ridge, w = pts + t[:, None] * n, np.maximum(f1, 1e-6)
-        m, u = _fit_line(ridge, w)
+        ridge, w = pts + t[:, None] * nrm, np.maximum(f1, 1e-6)
+        m, u = _fit_lines(ridge, w, seg, n)
     if at is None:
         return m, u
-    q = ridge - m
-    along, across = q @ u, q @ np.array([-u[1], u[0]])
-    w = w / w.sum()
-    dof = max(len(pts) - 2, 1)
-    s2 = float((w * across**2).sum()) * len(pts) / dof  # residual variance per point
-    s0 = float((np.asarray(at) - m) @ u)
-    var = s2 * ((w**2).sum() + s0**2 * (w**2 * along**2).sum()
-                / max(float((w * along**2).sum()) ** 2, 1e-12))
+    q = ridge - m[seg]
+    along = (q * u[seg]).sum(1)
+    across = (q * np.c_[-u[:, 1], u[:, 0]][seg]).sum(1)
+    w = w / np.bincount(seg, w, n)[seg]
+    count = np.bincount(seg, minlength=n)
+    s2 = np.bincount(seg, w * across**2, n) * count / np.maximum(count - 2, 1)
+    s0 = ((np.asarray(at) - m) * u).sum(1)
+    sa2 = np.bincount(seg, w * along**2, n)
+    var = s2 * (np.bincount(seg, w**2, n)
+                + s0**2 * np.bincount(seg, w**2 * along**2, n) / np.maximum(sa2**2, 1e-12))
     return m, u, var
 
 
-def _vertex_shift(g, win, y0, x0, abcd, centre, reach, se=False):
+def _ridge_line(g: np.ndarray, pts: np.ndarray):
+    """Line ``(m, u)`` of the membrane ridge near the boundary points ``pts`` of one edge."""
+    m, u = _ridge_lines(g, pts, np.zeros(len(pts), np.int64), 1)
+    return m[0], u[0]
+
+
+def _vertex_shift(g, win, y0, x0, abcd, centre, reach):
     """Signed sub-pixel offset of the edges around a four-cell vertex; > 0 favours C-D.
 
     ``win`` is a window of the labels with origin ``(y0, x0)``; A, B touch at the vertex
@@ -134,19 +173,17 @@ def _vertex_shift(g, win, y0, x0, abcd, centre, reach, se=False):
     near = (near >= _VERTEX_INNER) & (near <= reach)
     in_b = win == b
     towards_b = np.array([yy[in_b].mean(), xx[in_b].mean()])
-    off, var = {}, 0.0
+    off = {}
     for p, q in ((a, c), (a, d), (b, c), (b, d)):
         sel = near & (((pa == p) & (pb == q)) | ((pa == q) & (pb == p)))
         if sel.sum() < 3:
             return None
-        m, u, v = _ridge_line(g, np.c_[my[sel], mx[sel]], at=centre)
+        m, u = _ridge_line(g, np.c_[my[sel], mx[sel]])
         n = np.array([-u[1], u[0]])
         if n @ (towards_b - m) < 0:
             n = -n
         off[p, q] = n @ (m - centre)
-        var += 0.25 * v
-    shift = 0.5 * (off[b, d] - off[a, c] + off[b, c] - off[a, d])
-    return (shift, float(np.sqrt(var))) if se else shift
+    return 0.5 * (off[b, d] - off[a, c] + off[b, c] - off[a, d])
 
 
 def _touch(win: np.ndarray, p: int, q: int) -> bool:
@@ -203,7 +240,11 @@ def _has_pair(codes: np.ndarray, p: np.ndarray, q: np.ndarray, top: int) -> np.n
     return codes[pos] == key
 
 
-def _four_cell_vertices(lab: np.ndarray, a, b, cy, cx, codes, off=np.arange(-2, 4)):
+_NEAR_RESOLVE = np.arange(-2, 4)  # offsets (px) searched for C, D by _resolve_vertices
+_NEAR_TOPOLOGY = np.arange(-3, 4)  # ... as topology.cell_table searches them
+
+
+def _four_cell_vertices(lab: np.ndarray, a, b, cy, cx, codes, off=_NEAR_RESOLVE):
     """The short contacts A-B that sit at a vertex of exactly four cells.
 
     For each pair, the labels at ``off`` (2-3 px) from its contact that touch both A and
@@ -277,31 +318,64 @@ def _resolve_vertices(lab: np.ndarray, g: np.ndarray, diameter: float):
 
 
 def _vertex_evidence(lab: np.ndarray, g: np.ndarray, diameter: float, max_contact: int = 2):
-    """What the ridge map says at every candidate four-cell vertex of ``lab``.
+    """What the membrane image ``g`` says at every candidate four-cell vertex of ``lab``.
 
     Candidates are those of :func:`segtopo.topology.cell_table`'s contact rule: A, B
-    touching by 1-2 pixel contacts next to exactly two cells C, D (within 3 px) that
-    touch both. Returns ``(abcd, contact, shift, se)``: the (K, 4) labels (``a < b`` the
-    touching pair, ``c < d``), the A-B contact count, :func:`_vertex_shift` (> 0: the
-    image puts the short edge between C and D) and its standard error (NaN where an
-    edge has too few boundary pixels to fit).
+    touching by 1 to ``max_contact`` pixel contacts next to exactly two cells C, D
+    (within 3 px) that touch both. As in :func:`_vertex_shift`, the four edges A-C, A-D,
+    B-C, B-D are fitted as ridge lines from their contacts between ``_VERTEX_INNER`` and
+    ``0.6 D`` from the vertex, all vertices at once (:func:`_ridge_lines`). Returns
+    ``(abcd, contact, shift, se)``: the (K, 4) labels (``a < b`` the touching pair,
+    ``c < d``), the A-B contact count, the mean offset of the B-side lines beyond the
+    A-side lines at the vertex (> 0: the image puts the short edge between C and D) and
+    its standard error (NaN where an edge has fewer than 3 contacts in reach).
     """
-    a, b, cy, cx, start, stop, ia, ib, codes = _short_contacts(lab, max_contact)
-    empty = np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    h, w = lab.shape
+    contacts = _sorted_contacts(lab)
+    ia, ib, codes, first, counts, top = contacts
+    a, b, cy, cx, start, stop, _, _, _ = _short_contacts(lab, max_contact, contacts)
     if len(a) == 0:
-        return empty
-    ks, cs, ds = _four_cell_vertices(lab, a, b, cy, cx, codes, off=np.arange(-3, 4))
-    reach = max(6, int(round(diameter * _VERTEX_REACH)))
-    shift = np.full(len(ks), np.nan)
-    se = np.full(len(ks), np.nan)
-    for i, (k, c, d) in enumerate(zip(ks, cs, ds, strict=True)):
-        ya, xa = int(np.floor(cy[k])), int(np.floor(cx[k]))
-        y0, x0 = max(0, ya - reach), max(0, xa - reach)
-        win = lab[y0 : ya + reach + 2, x0 : xa + reach + 2]
-        fit = _vertex_shift(g, win, y0, x0, (a[k], b[k], c, d), (cy[k], cx[k]), reach, se=True)
-        if fit is not None:
-            shift[i], se[i] = fit
+        return np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    ks, cs, ds = _four_cell_vertices(lab, a, b, cy, cx, codes, off=_NEAR_TOPOLOGY)
+    nv = len(ks)
     abcd = np.c_[a[ks], b[ks], np.minimum(cs, ds), np.maximum(cs, ds)].astype(np.int64)
+    shift, se = np.full(nv, np.nan), np.full(nv, np.nan)
+    if nv == 0:
+        return abcd, np.zeros(0, np.int64), shift, se
+    reach = max(6, int(round(diameter * _VERTEX_REACH)))
+    # the edges A-C, A-D, B-C, B-D of every vertex (rows of 4) and their contacts
+    pa, pb = abcd[:, [0, 0, 1, 1]].ravel(), abcd[:, [2, 3, 2, 3]].ravel()
+    pos = np.searchsorted(codes, np.minimum(pa, pb) * (top + 1) + np.maximum(pa, pb))
+    n = counts[pos]
+    pick = np.repeat(first[pos], n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+    edge = np.repeat(np.arange(4 * nv), n)
+    pts = np.c_[(ia[pick] // w + ib[pick] // w) / 2.0, (ia[pick] % w + ib[pick] % w) / 2.0]
+    # B's side of each line: away from A for A-C and A-D (B lies across the vertex from
+    # A), B's own side for B-C and B-D; the pixel of that side's cell in each contact
+    ref = abcd[:, [2, 3, 1, 1]].ravel()
+    own = np.where((ref == np.minimum(pa, pb))[edge], ia[pick], ib[pick])
+    side = np.c_[own // w, own % w] - pts
+    centre = np.c_[cy[ks], cx[ks]]
+    dist = np.hypot(*(pts - centre[edge // 4]).T)
+    keep = (dist >= _VERTEX_INNER) & (dist <= reach)
+    pts, edge, side = pts[keep], edge[keep], side[keep]
+    enough = (np.bincount(edge, minlength=4 * nv) >= 3).reshape(nv, 4).all(1)
+    sel = enough[edge // 4]
+    pts, edge, side = pts[sel], edge[sel], side[sel]
+    if not len(edge):
+        return abcd, (stop - start)[ks].astype(np.int64), shift, se
+    # renumber the edges of the vertices kept 0..4m-1
+    kept = np.flatnonzero(enough)
+    edge = np.searchsorted(np.repeat(kept * 4, 4) + np.tile(np.arange(4), len(kept)), edge)
+    at = np.repeat(centre[kept], 4, axis=0)
+    m, u, var = _ridge_lines(g, pts, edge, 4 * len(kept), at=at)
+    towards_b = np.c_[np.bincount(edge, side[:, 0], 4 * len(kept)),
+                      np.bincount(edge, side[:, 1], 4 * len(kept))]
+    nrm = np.c_[-u[:, 1], u[:, 0]]
+    nrm[(towards_b * nrm).sum(1) < 0] *= -1
+    off = ((m - at) * nrm).sum(1).reshape(-1, 4)  # A-C, A-D, B-C, B-D
+    shift[kept] = 0.5 * (off[:, 3] - off[:, 0] + off[:, 2] - off[:, 1])
+    se[kept] = 0.5 * np.sqrt(var.reshape(-1, 4).sum(1))
     return abcd, (stop - start)[ks].astype(np.int64), shift, se
 
 
