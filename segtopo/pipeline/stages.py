@@ -59,12 +59,12 @@ STAGES: dict[str, StageInfo] = {
     s.name: s
     for s in (
         StageInfo("segment", "segtopo.segment", "segment",
-                  ("image", "seeds", "mask", "correction"), (),
+                  ("image", "seeds", "mask", "correction", "return_vertices"), (),
                   "membrane images -> labels (seeded watershed)"),
         StageInfo("labels", "segtopo.io", "iter_label_frames", ("path", "axes", "background"),
                   (), "label images / Tissue Analyzer skeletons read as they are"),
         StageInfo("topology", "segtopo.topology", "cell_table",
-                  ("labels", "mask", "pixel_size", "frame", "pairs"), ("labels",),
+                  ("labels", "mask", "pixel_size", "frame", "pairs", "vertices"), ("labels",),
                   "labels -> cell table (neighbour counts, border flags)"),
         StageInfo("cedh", "segtopo.stats", "cedh", ("cells",), ("topology",),
                   "cell table -> CEDH with confidence intervals"),
