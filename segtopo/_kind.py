@@ -25,7 +25,9 @@ number of 4-connected regions of equal value per distinct value (about 1 in a la
 where each value is one cell; many in a raw image, where a value recurs all over it). An
 image is a label image when it holds whole numbers, more than 2 values, flat >= 0.5 and
 regions/value <= 3; a 2-valued image whose more common value forms several separate regions
-is a membrane mask (the rarer value is the membrane); anything else is raw intensities.
+of at least 10 px on average is a membrane mask (the rarer value is the membrane; the shipped
+masks have 260-640 px regions, a thresholded noisy image 1-8 px); anything else is raw
+intensities.
 
 Outside regions. A label image may give the outside of the tissue a label of its own
 (label 1 in the embryo's manual labels, per-frame labels in EpiTools' CLabels).
@@ -155,6 +157,13 @@ def classify(frame) -> KindGuess:
         from scipy import ndimage as ndi
 
         n_regions = ndi.label(~membrane)[1]
+        cell_pixels = (~membrane).sum() / max(n_regions, 1)
+        if n_regions >= 3 and cell_pixels < _REGION_PIXELS:
+            # the regions between the rarer value are specks, not cells: a thresholded
+            # noisy image (binary noise has 1-2 px regions; a skeleton's cells >= 50 px)
+            return KindGuess("raw", f"a 2-valued image without cells ({n_regions} regions "
+                             f"of {cell_pixels:.1f} px on average between its "
+                             f"{values[m]:g} pixels)")
         if n_regions >= 3:
             blocks = membrane[:-1, :-1] & membrane[1:, :-1] & membrane[:-1, 1:] \
                 & membrane[1:, 1:]

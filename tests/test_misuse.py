@@ -328,6 +328,25 @@ def test_a_skeleton_file_is_measured_as_a_skeleton_and_refused_by_segment(tmp_pa
              says=["skeleton", "handCorrection.tif"])
 
 
+def test_a_binary_noise_image_is_not_measured_as_a_skeleton(tmp_path, capsys):
+    # two values, but the regions between the rarer one are specks, not cells: before,
+    # this was read as a skeleton and measured into 837 "cells" of 0-25 sides, exit 0
+    f = tmp_path / "thresholded.tif"
+    tifffile.imwrite(f, np.random.default_rng(0).random((100, 120)) > 0.5)
+    _refused(capsys, ["measure", f, "-o", tmp_path / "c.csv"], names=[f],
+             says=["2-valued image without cells", "segtopo segment"])
+    assert not (tmp_path / "c.csv").exists()
+
+
+def test_a_label_image_without_interior_cells_warns_that_the_cedh_is_empty(tmp_path, capsys):
+    f = tmp_path / "one.tif"
+    tifffile.imwrite(f, np.full((60, 70), 7, np.uint16))
+    assert main(["measure", os.fspath(f), "-o", os.fspath(tmp_path / "c.csv")]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "no interior cell" in err and os.fspath(f) in err
+    assert len(pd.read_csv(tmp_path / "c.csv")) == 1
+
+
 def test_a_thick_membrane_mask_is_segmented_with_its_polarity(tmp_path, capsys):
     from scipy import ndimage as ndi
 

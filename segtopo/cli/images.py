@@ -242,6 +242,10 @@ def _measure(args: argparse.Namespace) -> int:
           f"{n_int} interior")
     print("CEDH (interior, pooled): " + ", ".join(
         f"{int(r.n_neighbors)}: {r.fraction:.3f}" for r in pooled.itertuples()))
+    if n_int == 0:
+        _inputs.say(cmd, f"{args.labels}: no interior cell (each of the {len(cells)} cells "
+                    "touches the image edge or the outside of the tissue), so the CEDH is "
+                    "empty (a larger field of view has some)", level="warning")
     return 0
 
 
