@@ -625,6 +625,11 @@ def fit_sigma(sigma: pd.DataFrame, *, confidence: float = 0.95,
     nan = {"lambda": np.nan, "lambda_se": np.nan, "lambda_ci_low": np.nan,
            "lambda_ci_high": np.nan, "A": np.nan, "log_A_se": np.nan, "deviance": np.nan,
            "dof": max(len(t) - 2, 0), "p_value": np.nan}
+    if len(t) == 0:
+        return {**nan, **base, "success": False,
+                "message": "no interior cell has a frame at risk of dividing: sigma_n needs "
+                           "cells followed over >= 2 frame intervals (the last interval is "
+                           "left out: a division into the last frame cannot be confirmed)"}
     if len(t) < 2:
         return {**nan, **base, "success": False,
                 "message": "fewer than two polygon classes have cells: lambda is not defined"}

@@ -338,6 +338,17 @@ def test_a_binary_noise_image_is_not_measured_as_a_skeleton(tmp_path, capsys):
     assert not (tmp_path / "c.csv").exists()
 
 
+def test_a_label_stack_with_an_empty_frame_says_which(tmp_path, capsys):
+    labels, _ = _tissue()
+    stack = np.stack([labels] * 4)
+    stack[2] = 0
+    f = tmp_path / "lost_frame.tif"
+    tifffile.imwrite(f, stack, imagej=True, metadata={"axes": "TYX"})
+    assert main(["track", os.fspath(f), "-o", os.fspath(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "1 frame(s) hold no cell, only background: 2;" in err and os.fspath(f) in err
+
+
 def test_a_label_image_without_interior_cells_warns_that_the_cedh_is_empty(tmp_path, capsys):
     f = tmp_path / "one.tif"
     tifffile.imwrite(f, np.full((60, 70), 7, np.uint16))

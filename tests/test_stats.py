@@ -179,6 +179,20 @@ def test_sigma_fit_refuses_too_few_divisions_and_says_why():
     assert not stats.fit_sigma(ok, min_divisions=16)["success"]
 
 
+def test_sigma_fit_of_a_two_frame_movie_says_that_no_interval_is_left():
+    # two frames: the one interval is the last, left out (censor=1, the default with
+    # confirmed divisions), so the sigma table is empty; the message used to say "fewer
+    # than two polygon classes have cells"
+    tracks = pd.DataFrame({"frame": [0, 0, 1, 1], "track_id": [1, 2, 1, 2],
+                           "parent_track_id": 0, "n_neighbors": [5, 6, 5, 6],
+                           "is_border": False})
+    sigma = stats.sigma_table(tracks, censor=1)
+    assert int(sigma["cells"].sum()) == 0
+    fit = stats.fit_sigma(sigma)
+    assert not fit["success"] and "at risk of dividing" in fit["message"]
+    assert "last frame" in fit["message"]
+
+
 @pytest.mark.parametrize("kw", [{"min_divisions": 0}, {"min_classes": 1},
                                 {"min_divisions": 2.5}, {"min_classes": True}])
 def test_sigma_fit_minimum_options_are_checked(kw):

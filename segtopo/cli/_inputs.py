@@ -71,6 +71,24 @@ def check_outputs(command: str, outputs, inputs) -> None:
     check_not_input(outputs, inputs)
 
 
+def noting_empty(frames, *, background: int, path, command: str):
+    """Yield label frames, saying in one warning which of them hold no cell at all.
+
+    A frame of only 0 and ``background`` (an export that lost a frame) leaves a gap that
+    tracking bridges; the user should know that it happened and where.
+    """
+    empty = []
+    for t, lab in enumerate(frames):
+        if not ((lab != 0) & (lab != background)).any():
+            empty.append(t)
+        yield lab
+    if empty:
+        shown = ", ".join(map(str, empty[:10])) + (" ..." if len(empty) > 10 else "")
+        say(command, f"{os.fspath(path)}: {len(empty)} frame(s) hold no cell, only "
+            f"background: {shown}; tracks are bridged across them, and they count in no "
+            "statistic", level="warning")
+
+
 def without_outside(frames, *, background, path, command: str):
     """Yield label frames with outside regions (if ``background`` is None) set to OUTSIDE.
 

@@ -111,6 +111,8 @@ def _track(args: argparse.Namespace) -> int:
         )
     frames = io.iter_label_frames(path, axes=args.axes, background=args.background or 0)
     frames = _inputs.without_outside(frames, background=args.background, path=path, command=cmd)
+    frames = _inputs.noting_empty(frames, background=_inputs.background_for(args.background),
+                                  path=path, command=cmd)
     frames = progress(frames, total=n_frames, label=cmd)
     res = track_labels_to_dir(
         frames, args.output, n_frames=n_frames, frame_interval=frame_interval,
