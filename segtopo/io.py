@@ -7,7 +7,9 @@ Supported inputs
   override. Z-stacks are reduced to a surface projection frame by frame (``"max"``, or
   ``"mean"``); pixel size and frame interval come from the metadata when present.
 * Label images: integer images with one value per cell, 0 = membrane / background.
-  Cellpose-style masks (``*_masks.tif`` / ``*_masks.png``) are label images.
+  Cellpose-style masks (``*_masks.tif`` / ``*_masks.png``) are label images, and so are the
+  ``masks`` of Cellpose's ``*_seg.npy`` files and plain ``.npy`` arrays
+  (:mod:`segtopo._npy`).
 * Tissue Analyzer / Packing Analyzer folders: one sub-folder per image,
   ``<dir>/<name>/handCorrection.tif`` (or ``.png``), 8-bit, membrane = 255, cells are the
   4-connected regions of 0; RGB files are read from channel 0.
@@ -25,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from segtopo import _npy
 from segtopo._atomic import write_tiff
 from segtopo._tissue_analyzer import (  # noqa: F401 (_pair_set: the tests' oracle)
     _TA_NAMES,
@@ -54,7 +57,7 @@ __all__ = [
     "list_frame_files",
 ]
 
-IMAGE_SUFFIXES = (".tif", ".tiff", ".png")
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".npy")
 _PROJECTIONS = ("max", "mean", "none")
 
 
@@ -104,7 +107,8 @@ def _check_file(path) -> Path:
         raise InputError(f"{path}: is a folder; give an image file (or use the folder commands)")
     if path.suffix.lower() not in IMAGE_SUFFIXES:
         raise InputError(
-            f"{path}: unsupported file type {path.suffix!r}; give a TIFF (.tif/.tiff) or PNG"
+            f"{path}: unsupported file type {path.suffix!r}; give a TIFF (.tif/.tiff), PNG "
+            "or .npy (Cellpose _seg.npy)"
         )
     return path
 
@@ -208,6 +212,11 @@ def image_info(path, *, axes: str | None = None) -> ImageInfo:
         img = _read_png(path)
         ax = axes.upper() if axes else ("YXS" if img.ndim == 3 else "YX")
         return ImageInfo(path, ax, img.shape, img.dtype, 1, None, None)
+    if path.suffix.lower() == ".npy":
+        data = _npy.read_npy(path)
+        ax, guessed = _npy.npy_axes(data, axes, path)
+        n_frames = data.shape[ax.index("T")] if "T" in ax else 1
+        return ImageInfo(path, ax, data.shape, data.dtype, int(n_frames), None, None, guessed)
     tif, series = _open_tiff(path)
     with tif:
         ax = _resolve_axes(series.axes, series.shape, axes, path)
@@ -285,6 +294,9 @@ def iter_frames(
         ax = axes.upper() if axes else ("YXS" if img.ndim == 3 else "YX")
         yield _reduce_plane(img, ax, projection=projection, channel=channel, path=path)
         return
+    if path.suffix.lower() == ".npy":
+        yield from _iter_npy(path, axes, projection=projection, channel=channel)
+        return
     tif, series = _open_tiff(path)
     with tif:
         ax = _resolve_axes(series.axes, series.shape, axes, path)
@@ -336,6 +348,23 @@ def iter_frames(
                 stack, inner_axes + ax[len(outer_axes):], projection=projection,
                 channel=channel, path=path,
             )
+
+
+def _iter_npy(path: Path, axes, *, projection: str, channel: int):
+    """Frames of a ``.npy`` array (memory-mapped) or of a Cellpose file's masks."""
+    data = _npy.read_npy(path)
+    ax, _ = _npy.npy_axes(data, axes, path)
+    if "Y" not in ax or "X" not in ax:
+        raise InputError(f"{path}: axes {ax!r} have no Y and X; give --axes")
+    if "T" not in ax:
+        yield np.asarray(_reduce_plane(data, ax, projection=projection, channel=channel,
+                                       path=path))
+        return
+    data = np.moveaxis(data, ax.index("T"), 0)
+    inner = ax.replace("T", "")
+    for frame in data:
+        yield np.asarray(_reduce_plane(frame, inner, projection=projection, channel=channel,
+                                       path=path))
 
 
 def read_image(path, *, axes: str | None = None, projection: str = "max", channel: int = 0):
@@ -426,7 +455,8 @@ def list_frame_files(folder) -> list[Path]:
     files = [p for p in files if not p.name.startswith(".")]
     if not files:
         raise InputError(
-            f"{folder}: no .tif/.tiff/.png images in this folder; point to a folder of frames"
+            f"{folder}: no .tif/.tiff/.png/.npy images in this folder; point to a folder of "
+            "frames"
         )
 
     def key(p: Path):

@@ -101,6 +101,43 @@ def test_cellpose_masks_are_label_images(tmp_path):
     np.testing.assert_array_equal(io.read_labels(tmp_path / "img_masks.tif"), lab)
 
 
+def test_cellpose_seg_npy_and_plain_npy_are_label_images(tmp_path):
+    lab = np.zeros((30, 30), np.uint16)
+    lab[2:10, 2:10] = 1
+    lab[12:20, 12:20] = 2
+    # what the Cellpose GUI saves: a pickled dict with masks, outlines, flows, diameter
+    np.save(tmp_path / "img_seg.npy", {"masks": lab, "outlines": lab * 0,
+                                       "flows": [np.zeros((2, 30, 30), np.float32)],
+                                       "diameter": np.float64(30.0), "filename": "img.tif"})
+    np.testing.assert_array_equal(io.read_labels(tmp_path / "img_seg.npy"), lab)
+    stack = np.stack([lab, lab[::-1], lab[:, ::-1]])
+    np.save(tmp_path / "stack.npy", stack)
+    info = io.image_info(tmp_path / "stack.npy")
+    assert info.axes == "TYX" and info.n_frames == 3 and info.axes_guessed
+    frames = list(io.iter_label_frames(tmp_path / "stack.npy"))
+    np.testing.assert_array_equal(np.stack(frames), stack)
+
+
+def test_a_seg_npy_that_would_run_code_is_refused_unrun(tmp_path):
+    marker = tmp_path / "ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    np.save(tmp_path / "bad_seg.npy", {"masks": np.ones((4, 4), np.uint16), "x": Payload()},
+            allow_pickle=True)
+    with pytest.raises(InputError, match=r"bad_seg\.npy: holds Python objects other than"):
+        io.read_labels(tmp_path / "bad_seg.npy")
+    assert not marker.exists()
+    np.save(tmp_path / "no_masks_seg.npy", {"outlines": np.ones((4, 4))})
+    with pytest.raises(InputError, match="without 'masks'"):
+        io.read_labels(tmp_path / "no_masks_seg.npy")
+    (tmp_path / "cut.npy").write_bytes(b"\x93NUMPY\x01\x00")
+    with pytest.raises(InputError, match=r"cut\.npy: not a readable \.npy"):
+        io.read_labels(tmp_path / "cut.npy")
+
+
 def test_frames_are_read_lazily(tmp_path):
     f = tmp_path / "long.tif"
     tifffile.imwrite(f, np.zeros((50, 64, 64), np.uint16))
@@ -158,7 +195,7 @@ def test_folder_of_frames_must_be_consecutive_and_same_shape(tmp_path):
 
 
 def test_empty_folder_is_an_error(tmp_path):
-    with pytest.raises(InputError, match="no .tif/.tiff/.png images"):
+    with pytest.raises(InputError, match="no .tif/.tiff/.png/.npy images"):
         list(io.iter_label_frames(tmp_path))
 
 

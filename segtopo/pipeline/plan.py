@@ -58,12 +58,13 @@ def _natural(s: str):
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", s)]
 
 
-_LABEL_NAME = re.compile(r"(_masks?$|^mask\d*$|^man_(seg|track)\d*$|_labels?$|^labels?$)", re.I)
+_LABEL_NAME = re.compile(
+    r"(_masks?$|_seg$|^mask\d*$|^man_(seg|track)\d*$|_labels?$|^labels?$)", re.I)
 
 
 def _stem(p: Path) -> str:
     name = p.name
-    for suf in (".ome.tiff", ".ome.tif", ".tiff", ".tif", ".png", ".ome.zarr", ".zarr"):
+    for suf in (".ome.tiff", ".ome.tif", ".tiff", ".tif", ".png", ".npy", ".ome.zarr", ".zarr"):
         if name.lower().endswith(suf):
             return name[: -len(suf)]
     return p.stem
