@@ -64,13 +64,18 @@ FLICKER = {"junction_gain": (0.4, 1.0), "junction_fade": 0.06}
 ROUNDING = {"mitotic_rounding": (1.4, 2, 3)}
 CONDITIONS = ("true labels", "segmented", "segmented, flicker", "true labels, rounding",
               "segmented, rounding + flicker")
-SETTINGS = [("every contact change (naive)", None), *(
+_LADDER = [("every contact change (naive)", None), *(
     (f"persistence {k}, blink {b}", {"persistence": k, "blink": b})
     for k, b in ((1, 0), (2, 0), (3, 0), (1, 3), (2, 2), (2, 3), (2, 4), (3, 3))), *(
     (f"persistence {k}, blink {b}, vertex", {"persistence": k, "blink": b, "vertex": True})
     for k, b in ((2, 0), (2, 2), (2, 3), (2, 4), (3, 2), (3, 3))), *(
     (f"persistence 2, blink 2, vertex, min_edge {m}",
-     {"persistence": 2, "blink": 2, "vertex": True, "min_edge": m}) for m in (2, 3))]
+     {"persistence": 2, "blink": 2, "vertex": True, "min_edge": m}) for m in (2, 3)), *(
+    (f"persistence 2, blink 3, vertex, area_jump {j}",
+     {"persistence": 2, "blink": 3, "vertex": True, "area_jump": j}) for j in (1.5, 1.6, 1.8))]
+# every setting names its area_jump (None = off), so the ladder reads the same whatever
+# find_t1's default is
+SETTINGS = [(name, kw if kw is None else {"area_jump": None, **kw}) for name, kw in _LADDER]
 
 
 def vertex_table(labels, tracks: pd.DataFrame) -> pd.DataFrame:

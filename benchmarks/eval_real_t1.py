@@ -258,6 +258,13 @@ def main(argv=None):
                  f"{r['unsure']} unsure): " if "judged" in r else "")
         print(f"embryo, interior T1 calls, {r['calls']}: {r['calls_n']} calls, {extra}precision "
               f"{r['precision']:.2f} (lenient {r['precision_lenient']:.2f})")
+    # the held-out sample of session 8: interior calls with area_jump 1.6 and without it
+    # that no earlier judged call lies near, drawn after the rule was chosen on the first
+    held = judged[judged["source"].str.startswith("area jump")]
+    for src in ("area jump kept", "area jump removed"):
+        v = held.loc[held["source"] == src, "verdict"].value_counts()
+        print(f"embryo, held-out calls, {src}: {int(v.sum())} judged ({v.get('true', 0)} true, "
+              f"{v.get('false', 0)} false, {v.get('unsure', 0)} unsure)")
     if args.settings:
         from segtopo.track import find_t1
 

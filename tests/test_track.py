@@ -291,6 +291,25 @@ def test_t1_flicker_of_a_short_edge_is_not_counted():
     assert len(find_t1(tracks, pairs, persistence=1)) == 0
 
 
+def test_t1_a_contact_made_by_a_cell_that_doubles_is_no_exchange():
+    # cell 1 swallows its neighbour for four frames (a merge, or a track moved onto a larger
+    # cell): its area doubles, it touches 4 across the cell it took in, then it is back.
+    # Persistent (and longer than `blink`), so the old rule counted a gain and a loss.
+    near, far = {(1, 2), (2, 4)}, {(1, 2), (2, 4), (1, 4)}
+    states = [near] * 3 + [far] * 4 + [near] * 3
+    tracks, pairs = _t1_tables(states)
+    area = np.full(len(tracks), 400.0)
+    merged = (tracks["track_id"] == 1) & tracks["frame"].isin([3, 4, 5, 6])
+    area[merged.to_numpy()] = 820.0
+    with_area = tracks.assign(area=area)
+    assert len(find_t1(tracks, pairs)) == 2  # without areas: gained at 3, lost at 7
+    assert len(find_t1(with_area, pairs, area_jump=None)) == 2
+    assert len(find_t1(with_area, pairs)) == 0
+    # a cell growing by 1.3 x a frame (no jump) keeps the change
+    grow = np.where(tracks["track_id"] == 1, 400.0 * 1.3 ** tracks["frame"], 400.0)
+    assert len(find_t1(tracks.assign(area=grow), pairs)) == 2
+
+
 def test_t1_change_at_the_end_cannot_be_confirmed():
     on, off = {(1, 2), (1, 4)}, {(1, 2)}
     tracks, pairs = _t1_tables([on, on, on, off])

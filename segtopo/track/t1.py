@@ -16,6 +16,8 @@ MIN_EDGE = 1
 _QUARTET_WINDOW = 4  # frames between the loss and the gain of one exchange, at most
 _PAIR_BLOCK = 4096  # neighbour pairs whose series are walked at once
 BLINK = 3
+AREA_JUMP = 1.6  # a change next to a cell whose area jumps this much in a frame is dropped
+_JUMP_WINDOW = 1  # frames on each side of a change where a jump counts
 
 
 def _check_persistence(persistence) -> int:
@@ -37,7 +39,8 @@ def _check_count(value, *, name: str, least: int, unit: str) -> int:
 
 def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
             blink: int = BLINK, min_edge: int = MIN_EDGE,
-            vertices: pd.DataFrame | None = None) -> pd.DataFrame:
+            vertices: pd.DataFrame | None = None,
+            area_jump: float | None = AREA_JUMP) -> pd.DataFrame:
     """Neighbour changes (T1 transitions) between tracked cells that do not divide.
 
     Parameters
@@ -77,6 +80,15 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
         cell in the frame before the birth. :func:`segtopo.track.track` passes them
         (``TrackingResult.vertices``); ``benchmarks/bench_t1.py`` measured them on label
         images with a 1-px membrane.
+    area_jump : float or None
+        A change is dropped when one of its two cells changes area by more than
+        ``area_jump`` x, or by less than 1 / ``area_jump`` x, from one frame to the next,
+        into a frame within one frame of the change (needs ``area`` in ``tracks``; None =
+        off). Two cells merged and parted again, a track moved onto another cell or carried
+        on in one daughter all show as such jumps and persist like an exchange; a neighbour
+        exchange needs none. 1.6 (the default) was chosen on the real embryo movie, where
+        the calls it drops were false by eye, and on ``benchmarks/bench_t1.py``, where it
+        changes nothing on true labels without rounding (README, "T1 calls on the embryo").
 
     Returns
     -------
@@ -184,7 +196,34 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
     gone = np.full(top, -1, np.int64)
     gone[last.index.to_numpy()] = last.to_numpy()
     out = _date_exchanges(out, pf, lo * top + hi, top, born, gone, blink)
+    if area_jump is not None and C.AREA in tracks.columns:
+        out = out[~_next_to_jump(out, tracks, float(area_jump), top)]
     return out.sort_values([C.FRAME, "track_a", "track_b"], ignore_index=True)
+
+
+def _next_to_jump(events, tracks, jump, top):
+    """Per event: one of its two cells changes area by more than ``jump`` x (or by less
+    than 1 / ``jump`` x) from one frame to the next, into a frame within ``_JUMP_WINDOW``
+    frames of the event's.
+
+    Two cells merged for a frame or two, a track moved onto another cell or continued in a
+    daughter show as such jumps, and a neighbour exchange does not.
+    """
+    s = tracks[[C.FRAME, C.TRACK_ID, C.AREA]].sort_values([C.TRACK_ID, C.FRAME])
+    tid = s[C.TRACK_ID].to_numpy(np.int64)
+    fr = s[C.FRAME].to_numpy(np.int64)
+    area = s[C.AREA].to_numpy(float)
+    step = (tid[1:] == tid[:-1]) & (fr[1:] == fr[:-1] + 1)
+    ratio = area[1:] / np.maximum(area[:-1], 1.0)
+    bad = step & ((ratio > jump) | (ratio * jump < 1.0))
+    jumped = np.unique(fr[1:][bad] * top + tid[1:][bad])  # (frame after the jump, track)
+    f = events[C.FRAME].to_numpy(np.int64)
+    near = np.zeros(f.size, bool)
+    for col in ("track_a", "track_b"):
+        t = events[col].to_numpy(np.int64)
+        for d in range(-_JUMP_WINDOW, _JUMP_WINDOW + 1):
+            near |= np.isin((f + d) * top + t, jumped)
+    return near
 
 
 def _presence(pres: pd.DataFrame, top: int):
