@@ -202,10 +202,10 @@ def find_t1(tracks: pd.DataFrame, pairs: pd.DataFrame, *, persistence: int = 2,
 
 
 def _next_to_jump(events, tracks, jump, top):
-    """Per event: one of its two cells changes area by more than ``jump`` x (or by less
-    than 1 / ``jump`` x) from one frame to the next, into a frame within ``_JUMP_WINDOW``
-    frames of the event's.
+    """Per event: True when one of its two cells jumps in area near it.
 
+    A jump is a change of area by more than ``jump`` x (or by less than 1 / ``jump`` x)
+    from one frame to the next, into a frame within ``_JUMP_WINDOW`` frames of the event's.
     Two cells merged for a frame or two, a track moved onto another cell or continued in a
     daughter show as such jumps, and a neighbour exchange does not.
     """
