@@ -59,7 +59,8 @@ def test_stage_params_are_the_keyword_arguments_of_the_stage_function():
     cls = pipeline.stage_params("segment")
     sig = inspect.signature(segment.segment)
     expected = {n: p.default for n, p in sig.parameters.items()
-                if p.kind == p.KEYWORD_ONLY and n not in ("seeds", "mask", "correction", "return_vertices")}
+                if p.kind == p.KEYWORD_ONLY
+                and n not in ("seeds", "mask", "correction", "return_vertices")}
     got = {f.name: f.default for f in dataclasses.fields(cls)}
     assert got == expected
     with pytest.raises(dataclasses.FrozenInstanceError):
