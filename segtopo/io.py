@@ -578,10 +578,10 @@ def read_vertex_decisions(path):
         return None
     try:
         with tifffile.TiffFile(path) as tif:
-            if len(tif.pages) != 1:
+            tag = tif.pages.first.tags.get(VERTEX_TAG)  # most files: no tag, done
+            if tag is None or len(tif.pages) != 1:
                 return None
-            tag = tif.pages[0].tags.get(VERTEX_TAG)
-            data = None if tag is None else json.loads(tag.value)
+            data = json.loads(tag.value)
     except (OSError, ValueError, tifffile.TiffFileError):
         return None
     if not isinstance(data, dict) or data.get("format") != _VERTEX_FORMAT:
