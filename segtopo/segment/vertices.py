@@ -330,18 +330,29 @@ def _vertex_evidence(lab: np.ndarray, g: np.ndarray, diameter: float, max_contac
     A-side lines at the vertex (> 0: the image puts the short edge between C and D) and
     its standard error (NaN where an edge has fewer than 3 contacts in reach).
     """
-    h, w = lab.shape
     contacts = _sorted_contacts(lab)
-    ia, ib, codes, first, counts, top = contacts
+    codes = contacts[2]
     a, b, cy, cx, start, stop, _, _, _ = _short_contacts(lab, max_contact, contacts)
     if len(a) == 0:
         return np.zeros((0, 4), np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
     ks, cs, ds = _four_cell_vertices(lab, a, b, cy, cx, codes, off=_NEAR_TOPOLOGY)
-    nv = len(ks)
     abcd = np.c_[a[ks], b[ks], np.minimum(cs, ds), np.maximum(cs, ds)].astype(np.int64)
+    shift, se = _fit_vertices(lab, g, abcd, np.c_[cy[ks], cx[ks]], diameter, contacts)
+    return abcd, (stop - start)[ks].astype(np.int64), shift, se
+
+
+def _fit_vertices(lab, g, abcd, centre, diameter, contacts):
+    """:func:`_vertex_evidence`'s fit: ``(shift, se)`` of the vertices ``abcd`` at ``centre``.
+
+    ``abcd`` (K, 4): A, B and C, D, with the edges A-C, A-D, B-C, B-D in contact;
+    ``contacts``: :func:`_sorted_contacts` of ``lab``.
+    """
+    w = lab.shape[1]
+    ia, ib, codes, first, counts, top = contacts
+    nv = len(abcd)
     shift, se = np.full(nv, np.nan), np.full(nv, np.nan)
     if nv == 0:
-        return abcd, np.zeros(0, np.int64), shift, se
+        return shift, se
     reach = max(6, int(round(diameter * _VERTEX_REACH)))
     # the edges A-C, A-D, B-C, B-D of every vertex (rows of 4) and their contacts
     pa, pb = abcd[:, [0, 0, 1, 1]].ravel(), abcd[:, [2, 3, 2, 3]].ravel()
@@ -355,7 +366,6 @@ def _vertex_evidence(lab: np.ndarray, g: np.ndarray, diameter: float, max_contac
     ref = abcd[:, [2, 3, 1, 1]].ravel()
     own = np.where((ref == np.minimum(pa, pb))[edge], ia[pick], ib[pick])
     side = np.c_[own // w, own % w] - pts
-    centre = np.c_[cy[ks], cx[ks]]
     dist = np.hypot(*(pts - centre[edge // 4]).T)
     keep = (dist >= _VERTEX_INNER) & (dist <= reach)
     pts, edge, side = pts[keep], edge[keep], side[keep]
@@ -363,7 +373,7 @@ def _vertex_evidence(lab: np.ndarray, g: np.ndarray, diameter: float, max_contac
     sel = enough[edge // 4]
     pts, edge, side = pts[sel], edge[sel], side[sel]
     if not len(edge):
-        return abcd, (stop - start)[ks].astype(np.int64), shift, se
+        return shift, se
     # renumber the edges of the vertices kept 0..4m-1
     kept = np.flatnonzero(enough)
     edge = np.searchsorted(np.repeat(kept * 4, 4) + np.tile(np.arange(4), len(kept)), edge)
@@ -376,7 +386,7 @@ def _vertex_evidence(lab: np.ndarray, g: np.ndarray, diameter: float, max_contac
     off = ((m - at) * nrm).sum(1).reshape(-1, 4)  # A-C, A-D, B-C, B-D
     shift[kept] = 0.5 * (off[:, 3] - off[:, 0] + off[:, 2] - off[:, 1])
     se[kept] = 0.5 * np.sqrt(var.reshape(-1, 4).sum(1))
-    return abcd, (stop - start)[ks].astype(np.int64), shift, se
+    return shift, se
 
 
 def _vertex_decisions(lab: np.ndarray, image: np.ndarray, diameter: float) -> pd.DataFrame:
