@@ -218,12 +218,14 @@ class StaleVertexWarning(UserWarning):
     """Vertex decisions from the raw image that no longer match the label image."""
 
 
-def _resolved_vertices(vertices, uniq, top: int, bg: int, max_contact: int):
+def _resolved_vertices(vertices, uniq, top: int, bg: int, min_contact: int,
+                       max_contact: int):
     """The vertices of a decision table resolved as drawn, in compact labels.
 
     Returns ``(set of (a, b, c, d, contact), number of resolved entries given)``; an
     entry naming a label absent from the image (or the background) cannot match; entries
-    with a contact longer than ``max_contact`` are not candidates here and are left out.
+    whose contact is outside ``min_contact..max_contact`` are not candidates here and are
+    left out.
     """
     if vertices is None or len(vertices) == 0:
         return set(), 0
@@ -233,7 +235,7 @@ def _resolved_vertices(vertices, uniq, top: int, bg: int, max_contact: int):
                          f"{list(C.VERTEX_COLUMNS)} (segment(..., return_vertices=True))")
     quad = vertices[[C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D]].to_numpy(np.int64)
     n = vertices[C.CONTACT].to_numpy(np.int64)
-    ok = ~vertices[C.AMBIGUOUS].to_numpy(bool) & (n <= max_contact)
+    ok = ~vertices[C.AMBIGUOUS].to_numpy(bool) & (n >= min_contact) & (n <= max_contact)
     if uniq is not None:
         pos = np.clip(np.searchsorted(uniq, quad), 0, len(uniq) - 1)
         ok &= (uniq[pos] == quad).all(1)
@@ -528,7 +530,7 @@ def cell_table(
     n_lost = np.zeros(ids.size, np.int64)
     n_gained = np.zeros(ids.size, np.int64)
     if ambiguity_contact:
-        resolved, n_given = _resolved_vertices(vertices, uniq, top, bg,
+        resolved, n_given = _resolved_vertices(vertices, uniq, top, bg, min_contact,
                                                int(ambiguity_contact))
         lost, gained, matched = _ambiguous_pairs(lab, a, b, pairs[C.CONTACT].to_numpy(), top,
                                                  bg, int(ambiguity_contact), resolved)

@@ -158,10 +158,21 @@ def test_vertex_table_checks():
     assert list(v.columns) == list(C.VERTEX_COLUMNS) and len(v) == 0
 
 
-def test_a_shorter_contact_bound_is_not_read_as_stale():
+def test_other_contact_bounds_are_not_read_as_stale(tmp_path):
     t, img = _rendered(6, shape=(200, 240))
     lab, v = segment.segment(img, return_vertices=True)
     assert (v.contact == 2).any()
     one = topology.cell_table(lab, vertices=v, ambiguity_contact=1)  # no warning
     assert (one.ambiguous_vertex <= topology.cell_table(lab, ambiguity_contact=1)
             .ambiguous_vertex).all()
+    assert (v.contact == 1).any()
+    topology.cell_table(lab, vertices=v, min_contact=2)  # contacts of 1 are no pairs there
+    # 32-bit labels (OME-TIFF) carry them too
+    big = np.where(lab > 0, lab + 70000, 0)
+    f = io.write_labels(tmp_path / "big.tif", big,
+                        vertices=v.assign(**{c: v[c] + 70000 for c in
+                                             (C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D)}))
+    pd.testing.assert_frame_equal(topology.cell_table(io.read_labels(f),
+                                                      vertices=io.read_vertex_decisions(f))
+                                  .drop(columns="label"),
+                                  topology.cell_table(lab, vertices=v).drop(columns="label"))
