@@ -223,6 +223,10 @@ def conditions() -> list[Condition]:
           Condition("puncta", "puncta", post=("puncta",))]
     c += [Condition("notum_like", "composite", diameter=14, noise=1 / 3, blur=1.2,
                     illumination=0.5, dtype="uint8"),
+          # the real notum's failure (over-splitting noisy small cells): the same with the
+          # membrane brightness varying +-50 % along the membranes
+          Condition("notum_real_like", "composite", diameter=14, noise=1 / 3, blur=1.2,
+                    illumination=0.5, dtype="uint8", membrane_variation=0.5),
           Condition("foreign_like", "composite", diameter=26, noise=1 / 8, illumination=0.5,
                     membrane_variation=0.5),
           Condition("foreign_per_edge", "composite", diameter=26, noise=1 / 8, illumination=0.5,

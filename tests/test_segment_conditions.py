@@ -179,3 +179,84 @@ def test_a_blurred_membrane_widens_the_fine_ridge_map(monkeypatch):
     fn = np.random.default_rng(0).standard_normal((64, 64)).astype(np.float32)
     np.testing.assert_array_equal(watershed._ridge_map(fn, 22.0, 1.85),
                                   watershed._ridge_map(fn, 22.0))
+
+
+def test_noisy_small_cells_with_uneven_membranes_are_not_split_by_noise(monkeypatch):
+    """The real notum's failure (issue 13: cells split by membranes that are not there):
+    14-px cells, SNR 3, 8-bit, membranes varying +-50 % along their length. The width
+    cap (smoothing^2 + width^2 <= (D / 6.44)^2) took the smoothing to its 0.7-px floor
+    on cells read as 11-12 px, and noise minima seeded extra cells; the noise floor
+    (``_NOISE_FLOOR / cnr``) keeps it at about 1 px: F1 0.727 -> 0.878 here (naive
+    0.862; family ``notum_real_like``, 2 seeds: 0.614 -> 0.920, naive 0.905)."""
+    from segtopo.segment import frame
+
+    t = synthetic.voronoi_tissue((240, 280), cell_diameter=14, seed=2)
+    image = synthetic.render_membrane(t.labels, noise=1 / 3, blur_sigma=1.2, illumination=0.5,
+                                      membrane_variation=0.5, dtype=np.uint8, seed=2)
+    labels = seg.segment(image)
+    ours = f1(labels, t.labels)
+    assert ours >= 0.86, ours
+    assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels)
+    monkeypatch.setattr(frame, "_NOISE_FLOOR", 0.0)  # the rule before: the cap alone
+    split = seg.segment(image)
+    assert split.max() > labels.max() + 30  # noise splits: more cells, not fewer
+    assert ours > f1(split, t.labels) + 0.1
+
+
+def test_the_noise_floor_binds_only_below_the_contrast_chosen_smoothing():
+    from segtopo.segment.frame import _NOISE_FLOOR, _noise_floor
+
+    assert _noise_floor(4.5) == pytest.approx(_NOISE_FLOOR / 4.5)
+    assert _noise_floor(14.0) < 0.7  # the embryo frames read 14: the old 0.7-px floor rules
+    assert _noise_floor(0.0) == 0.0
+
+
+def _ridge_of(lab, level=1.0):
+    """A ridge map with ``level`` on every boundary pixel of ``lab`` and -0.5 elsewhere."""
+    edge = (ndi.maximum_filter(lab, 3) != ndi.minimum_filter(lab, 3))
+    return np.where(edge, level, -0.5).astype(np.float32)
+
+
+def test_a_fine_boundary_with_no_membrane_under_it_is_merged():
+    """After the fine pass: a boundary across a cell (the ridge map reads as inside cells
+    along it) merges its two halves; a boundary as dark but between two cells that meet
+    at three-fold vertices (a pinched union) and ordinary membranes stay."""
+    from segtopo.segment.watershed import _merge_flat
+
+    lab = synthetic.hexagonal_tissue((200, 240), cell_diameter=30, membrane=False).labels
+    lab = lab.astype(np.int32)
+    g = _ridge_of(lab)
+    a = int(lab[100, 120])
+    ys, xs = np.nonzero(lab == a)
+    b = int(lab[100, xs.max() + 2])  # the neighbour to the right
+    top = int(lab.max()) + 1
+    split = lab.copy()
+    split[(lab == a) & (np.indices(lab.shape)[0] > ys.mean())] = top  # no ridge under it
+    # and the membrane between a's neighbours c, d below: as dark as the cytoplasm
+    c, d = int(lab[160, 120]), int(lab[160, xs.max() + 14])
+    assert len({a, b, c, d, 0}) == 5
+    dim = (ndi.binary_dilation(lab == c, iterations=2) & ndi.binary_dilation(lab == d,
+                                                                             iterations=2))
+    g[dim] = -0.5
+    merged = _merge_flat(split, g)
+    assert merged[ys.min() + 2, int(xs.mean())] == merged[ys.max() - 2, int(xs.mean())]
+    assert len(np.unique(merged)) == len(np.unique(lab))  # only the split went
+    assert len(np.unique(merged[(lab == c) | (lab == d)])) == 2
+
+
+@pytest.mark.realdata
+def test_embryo_cells_split_with_no_membrane_are_whole_again():
+    """Embryo frame 1: a false split of a manual cell (a boundary across it with no
+    membrane under it, README "Measured accuracy") that the coarse merge step kept; the
+    fine pass merges its two halves; F1 0.949 -> 0.951."""
+    from test_segment import EMBRYO
+
+    if not EMBRYO.is_dir():
+        pytest.skip(f"real data not available ({EMBRYO} is absent)")
+    import tifffile
+
+    raw = tifffile.imread(EMBRYO / "image_data" / "CropStack20001.tif")
+    manual = tifffile.imread(EMBRYO / "first_few_frames" / "Segment_0_001.tif")
+    ours = seg.segment(raw)
+    cell = ours[manual == manual[154, 56]]
+    assert np.bincount(cell).max() >= 0.9 * cell.size

@@ -42,6 +42,7 @@ from segtopo.segment.watershed import (
     _flat_crop,
     _flatten,
     _membrane_width,
+    _merge_flat,
     _merge_weak,
     _open_lines,
     _restore_vanished,
@@ -52,6 +53,7 @@ _SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL on clean images ...
 _SMOOTH_REL_NOISY = 10  # ... and diameter / _SMOOTH_REL_NOISY on noisy ones:
 _CNR_NOISY, _CNR_CLEAN = 6.0, 10.0  # contrast-to-noise ratios of the two ends (linear between)
 _TOTAL_REL = 6.44  # smoothing and membrane width add up to at most diameter / _TOTAL_REL
+_NOISE_FLOOR = 4.5  # ... but that cap never takes it below _NOISE_FLOOR / contrast-to-noise px
 
 
 def segment(
@@ -252,11 +254,15 @@ def _segment_image(
     diameter = float(max(diameter, 3.0))
     fn = _flat_crop(f, diameter)
     width = _membrane_width(f, diameter, fn)  # also widens the fine pass's ridge map
+    floor = 0.7
     if smoothing is None:
-        sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter, fn))
+        cnr = _contrast_to_noise(f, diameter, fn)
+        sigma = diameter / _smoothing_rel(cnr)
         # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
         room = (diameter / _TOTAL_REL) ** 2 - width**2
-        sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
+        # ... but never below what keeps the pixel noise out of the seeds
+        floor = max(floor, min(sigma, _noise_floor(cnr)))
+        sigma = max(floor, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing
     if min_area is None:
@@ -278,9 +284,21 @@ def _segment_image(
         vertices=resolve_vertices,
         adapt=smoothing is None,
         width=width,
+        floor=floor,
         slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
         if seeds is None else False,
     )
+
+
+def _noise_floor(cnr: float) -> float:
+    """The least coarse smoothing (px) that keeps pixel noise out of the seeds.
+
+    Smoothing by ``s`` px leaves noise of about ``1 / (2 sqrt(pi) s cnr)`` of the membrane
+    contrast; at ``_NOISE_FLOOR / cnr`` that is a third of the default seed depth ``h``, so
+    noise minima rarely start a cell, however small the cells and wide the membranes
+    (which cap the smoothing) or dim some membranes (which lower it).
+    """
+    return _NOISE_FLOOR / cnr if cnr > 0 else 0.0
 
 
 def _smoothing_rel(cnr: float) -> float:
@@ -323,6 +341,7 @@ def _dim_ramp(dim: float) -> float:
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
     vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False, width=0.0,
+    floor=0.7,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -355,7 +374,7 @@ def _segment(
         # membranes much dimmer than the typical one in places: the smoothing that suits
         # the typical membrane erases the dim ones, and their two cells share one seed
         t = _dim_ramp(_dim_boundaries(lab, fs))
-        low = _DIM_FLOOR * k  # the floor of the coarse smoothing, in pixels
+        low = max(_DIM_FLOOR * k, floor)  # the floor of the coarse smoothing, in pixels
         if t < 1 and sigma > low:
             # ... and merging must spare them: a lower threshold (noise splits read near 0)
             lab, fs = coarse(low + t * (sigma - low),
@@ -368,6 +387,8 @@ def _segment(
     r = max(1, round(diameter / _FINE_REL)) + k // 2
     cores = _cores(lab, r)
     lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
+    if merge_shape and seeds is None:
+        lab = _merge_flat(lab, g)  # false splits the fine pass shows with no membrane
     paint = None
     if corr is not None and corr.any():
         # corrections act on the cells the user saw; only what they free is flooded again

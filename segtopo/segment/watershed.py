@@ -272,13 +272,13 @@ def _solidity(mask: np.ndarray) -> float:
 
 
 def _convex_unions(lab: np.ndarray, pa: np.ndarray, pb: np.ndarray, *,
-                   strict: bool = False) -> np.ndarray:
+                   strict: bool = False, at: float = _CONVEX_STRICT) -> np.ndarray:
     """Whether each pair of regions joins into one convex-looking region.
 
     Two halves of one cell make a convex union; two cells meeting along a membrane
     make a union pinched at the two vertices where that membrane ends. True when the
     union's solidity is >= ``_CONVEX_UNION`` or within ``_CONVEX_SLACK`` of its less
-    convex part's; with ``strict``, when it is >= ``_CONVEX_STRICT``. One small crop per
+    convex part's; with ``strict``, when it is >= ``at`` (``_CONVEX_STRICT``). One small crop per
     pair: called on the weak boundaries only.
     """
     if len(pa) == 0:
@@ -293,7 +293,7 @@ def _convex_unions(lab: np.ndarray, pa: np.ndarray, pb: np.ndarray, *,
         crop = lab[y0:y1, x0:x1]
         union = _solidity((crop == a) | (crop == b))
         if strict:
-            ok[i] = union >= _CONVEX_STRICT
+            ok[i] = union >= at
             continue
         for c in (a, b):
             if c not in part:
@@ -368,6 +368,44 @@ def _merge_weak(lab: np.ndarray, fs: np.ndarray, threshold: float, min_area: flo
     if not len(src):
         return lab
     return _merge_groups(top, src, dst)[lab]
+
+
+_FLAT_REL = 0.15  # a fine-pass boundary this weak on the ridge map, against the typical one ...
+_FLAT_CONVEX = 0.92  # ... merges when the union of its two cells is at least this convex
+
+
+def _merge_flat(lab: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Merge neighbours whose fine-pass boundary has no membrane under it.
+
+    The coarse merge step reads a boundary on the smoothed image, where a path through
+    noise or texture can stand as high as a faint membrane. The fine pass's ridge map
+    ``g`` (:func:`_ridge_map`, a difference of Gaussians, about 0 off membranes) shows
+    what lies under the boundary it drew: a false split across a cell reads near 0
+    along it, a membrane, however dim, reads positive. A boundary whose mean of ``g``
+    (the brighter pixel of each contact) is below ``_FLAT_REL`` x the median boundary's
+    is merged when its two cells make a convex union (:func:`_convex_unions`; a dim
+    membrane between two cells keeps them, pinched where it ends). One partner per
+    cell, one round.
+    """
+    top = int(lab.max(initial=0))
+    la, lb, ia, ib = _contact_pairs(lab)
+    if top == 0 or len(la) == 0:
+        return lab
+    lo = np.minimum(la, lb).astype(np.int64)
+    hi = np.maximum(la, lb).astype(np.int64)
+    codes, inv, n_px = np.unique(lo * (top + 1) + hi, return_inverse=True, return_counts=True)
+    flat = g.ravel()
+    mean = np.bincount(inv, np.maximum(flat[ia], flat[ib]), minlength=len(codes)) / n_px
+    typical = float(np.median(mean))
+    weak = np.flatnonzero(mean < _FLAT_REL * typical) if typical > 0 else np.zeros(0, np.int64)
+    if not len(weak):
+        return lab
+    pa, pb = codes // (top + 1), codes % (top + 1)
+    weak = weak[_convex_unions(lab, pa[weak], pb[weak], strict=True, at=_FLAT_CONVEX)]
+    weak = _one_partner_each(pa, pb, weak[np.argsort(mean[weak], kind="stable")])
+    if not len(weak):
+        return lab
+    return _merge_groups(top, pa[weak], pb[weak])[lab]
 
 
 def _small_joins(pa, pb, contrast, area, min_area):
