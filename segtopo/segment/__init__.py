@@ -29,7 +29,12 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    connected blob) or the user's seed image; watershed
    (``skimage.segmentation.watershed``). Measured on the imaging-condition
    family (``benchmarks/bench_segment_family.py``): SNR 2 F1 0.943 -> 0.982,
-   10-px cells 0.942 -> 0.967, with the embryo frames unchanged.
+   10-px cells 0.942 -> 0.967, with the embryo frames unchanged. A wide membrane
+   caps the smoothing (``sigma**2 + width**2 <= (D / 6.44)**2``), but never below
+   ``min(sigma, 4.5 / cnr)`` px, the smoothing that keeps pixel noise out of the seeds
+   (noisy 14-px cells with membranes varying along their length, family
+   ``notum_real_like``: the cap took the smoothing to 0.7 px and noise split cells,
+   F1 0.614 -> 0.920; it never binds at the embryo's or the wing discs' noise).
 3. *Clean-up*: neighbouring regions whose shared boundary is brighter than
    the mean of their two interior levels (each the mean of its darker half) by
    less than ``merge_threshold`` x
@@ -64,6 +69,11 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    (Gaussian sigma of its profile) exceeds 1.6 px widens the centre to
    ``sqrt(width**2 - 1.6**2)`` and the surround in proportion (PSF sigma 3 px on 20-px
    cells: F1 0.984 -> 0.991; the embryo's 1.85 px leaves its map as it was).
+   Then a boundary with no membrane under it (its mean on the ridge map, about 0 off
+   membranes, below 0.15 x the median boundary's) merges its two cells when their union
+   is as convex as a cell (solidity >= 0.92; with ``merge_shape``, so not in
+   :func:`segment_stack`): a noise split the coarse merge kept (embryo frame 1 F1
+   0.949 -> 0.951, ``blur_3.0`` 0.991 -> 0.993).
 6. *Edge slivers*: a cell whose centre lies outside the field of view shows as a strip
    2 px to ``D / 4`` deep between a membrane and the image edge, too thin for a seed, so
    step 2 gives it to the cell across the membrane. Where the ridge map has a ridge in

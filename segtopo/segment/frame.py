@@ -94,9 +94,11 @@ def segment(
         The image has dark membranes on bright cells.
     smoothing : float, optional
         Gaussian sigma of the smoothing before seeding (pixels, or microns with
-        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px), less
-        where the dimmest membranes are far dimmer than the typical one (step 3 of
-        the package documentation; ``merge_threshold`` is then lowered too).
+        ``pixel_size``); default ``cell_diameter / 10`` to ``/ 12`` from the image's
+        contrast-to-noise ratio, less for wide membranes (but not below what keeps the
+        noise out of the seeds) and where the dimmest membranes are far dimmer than the
+        typical one (steps 2-3 of the package documentation; ``merge_threshold`` is then
+        lowered too); at least 0.7 px.
     h : float
         Seed depth (h-minima) in units of the local membrane contrast: minima
         of the smoothed image less deep than ``h`` do not start a cell.
@@ -293,10 +295,12 @@ def _segment_image(
 def _noise_floor(cnr: float) -> float:
     """The least coarse smoothing (px) that keeps pixel noise out of the seeds.
 
-    Smoothing by ``s`` px leaves noise of about ``1 / (2 sqrt(pi) s cnr)`` of the membrane
-    contrast; at ``_NOISE_FLOOR / cnr`` that is a third of the default seed depth ``h``, so
-    noise minima rarely start a cell, however small the cells and wide the membranes
-    (which cap the smoothing) or dim some membranes (which lower it).
+    Smoothing by ``s`` px leaves pixel noise of ``1 / (2 sqrt(pi) s)`` of its spread, so
+    the smoothing a noise level needs goes as ``1 / cnr`` (the contrast-to-noise ratio of
+    :func:`_contrast_to_noise`), whatever the cell size. The width cap and the dim-membrane
+    rule, which lower the smoothing, stop there. ``_NOISE_FLOOR`` was chosen on the family
+    benchmark (``notum_real_like`` needs >= 1 px at cnr 4.4; ``blur_3.0``, cnr 3.4, keeps
+    the 1.33-1.36 px of its cap; README).
     """
     return _NOISE_FLOOR / cnr if cnr > 0 else 0.0
 
