@@ -256,7 +256,7 @@ def _segment_image(
     diameter = float(max(diameter, 3.0))
     fn = _flat_crop(f, diameter)
     width = _membrane_width(f, diameter, fn)  # also widens the fine pass's ridge map
-    floor = 0.7
+    floor, cnr = 0.7, np.inf
     if smoothing is None:
         cnr = _contrast_to_noise(f, diameter, fn)
         sigma = diameter / _smoothing_rel(cnr)
@@ -287,6 +287,7 @@ def _segment_image(
         adapt=smoothing is None,
         width=width,
         floor=floor,
+        clean=_cleanness(cnr),
         slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
         if seeds is None else False,
     )
@@ -312,8 +313,14 @@ def _smoothing_rel(cnr: float) -> float:
     ones less, or small cells among large ones merge. Chosen on the family benchmark and
     the embryo frames together (``benchmarks/bench_segment_family.py``, README).
     """
-    t = np.clip((cnr - _CNR_NOISY) / (_CNR_CLEAN - _CNR_NOISY), 0.0, 1.0)
+    t = _cleanness(cnr)
     return float(_SMOOTH_REL_NOISY + t * (_SMOOTH_REL - _SMOOTH_REL_NOISY))
+
+
+def _cleanness(cnr: float) -> float:
+    """0 for a noisy image (contrast-to-noise ratio <= ``_CNR_NOISY``), 1 for a clean one
+    (>= ``_CNR_CLEAN``), linear between."""
+    return float(np.clip((cnr - _CNR_NOISY) / (_CNR_CLEAN - _CNR_NOISY), 0.0, 1.0))
 
 
 _DIM_LOW, _DIM_HIGH = 0.52, 0.58  # weakest-decile boundary / typical boundary: the ramp
@@ -345,7 +352,7 @@ def _dim_ramp(dim: float) -> float:
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
     vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False, width=0.0,
-    floor=0.7,
+    floor=0.7, clean=1.0,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -377,7 +384,9 @@ def _segment(
     if adapt and seeds is None:
         # membranes much dimmer than the typical one in places: the smoothing that suits
         # the typical membrane erases the dim ones, and their two cells share one seed
-        t = _dim_ramp(_dim_boundaries(lab, fs))
+        # ... on clean images only: in noise, the dimmest boundaries read dim whatever the
+        # membranes, and less smoothing and merging split cells (`_cleanness`)
+        t = 1.0 - clean * (1.0 - _dim_ramp(_dim_boundaries(lab, fs)))
         low = max(_DIM_FLOOR * k, floor)  # the floor of the coarse smoothing, in pixels
         if t < 1 and sigma > low:
             # ... and merging must spare them: a lower threshold (noise splits read near 0)
