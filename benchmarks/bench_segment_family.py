@@ -227,6 +227,8 @@ def conditions() -> list[Condition]:
           # membrane brightness varying +-50 % along the membranes
           Condition("notum_real_like", "composite", diameter=14, noise=1 / 3, blur=1.2,
                     illumination=0.5, dtype="uint8", membrane_variation=0.5),
+          Condition("notum_real_snr_4", "composite", diameter=14, noise=1 / 4, blur=1.2,
+                    illumination=0.5, dtype="uint8", membrane_variation=0.5),
           # ... and on 20-px cells, where the dim-membrane rule split them (session 8)
           Condition("uneven_snr_3", "composite", diameter=20, noise=1 / 3, blur=1.2,
                     illumination=0.5, dtype="uint8", membrane_variation=0.5),

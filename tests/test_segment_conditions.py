@@ -185,10 +185,10 @@ def test_noisy_small_cells_with_uneven_membranes_are_not_split_by_noise(monkeypa
     """The real notum's failure (issue 13: cells split by membranes that are not there):
     14-px cells, SNR 3, 8-bit, membranes varying +-50 % along their length. The width
     cap (smoothing^2 + width^2 <= (D / 6.44)^2) took the smoothing to its 0.7-px floor
-    on cells read as 11-12 px, and noise minima seeded extra cells; the noise floor
-    (``_NOISE_FLOOR / cnr``) keeps it at about 1 px: F1 0.717 -> 0.865 here, 636 -> 487
-    cells for 480 (naive 0.843; family ``notum_real_like``, 2 seeds: 0.614 -> 0.920, naive
-    0.905)."""
+    on cells read as 11-12 px with 1.6-px membranes, and noise minima seeded extra cells.
+    On noisy images only the width beyond the 1.6 px a sharp membrane reads counts now
+    (``_TOTAL_REL_NOISY``): F1 0.717 -> 0.877 here, 636 -> 455 cells for 480 (naive 0.843;
+    family ``notum_real_like``, 2 seeds: 0.614 -> 0.927, naive 0.905)."""
     from segtopo.segment import frame
 
     t = synthetic.voronoi_tissue((240, 280), cell_diameter=14, seed=4)
@@ -198,18 +198,10 @@ def test_noisy_small_cells_with_uneven_membranes_are_not_split_by_noise(monkeypa
     ours = f1(labels, t.labels)
     assert ours >= 0.85, ours
     assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels)
-    monkeypatch.setattr(frame, "_NOISE_FLOOR", 0.0)  # the rule before: the cap alone
+    monkeypatch.setattr(frame, "_TOTAL_REL_NOISY", 1e9)  # the rule before: one cap
     split = seg.segment(image)
     assert split.max() > labels.max() + 100  # noise splits: more cells, not fewer
     assert ours > f1(split, t.labels) + 0.1
-
-
-def test_the_noise_floor_binds_only_below_the_contrast_chosen_smoothing():
-    from segtopo.segment.frame import _NOISE_FLOOR, _noise_floor
-
-    assert _noise_floor(4.5) == pytest.approx(_NOISE_FLOOR / 4.5)
-    assert _noise_floor(14.0) < 0.7  # the embryo frames read 14: the old 0.7-px floor rules
-    assert _noise_floor(0.0) == 0.0
 
 
 def _ridge_of(lab, level=1.0):
@@ -284,3 +276,26 @@ def test_the_dim_membrane_rule_stays_off_on_noisy_images(monkeypatch):
     monkeypatch.setattr(frame, "_dim_ramp", lambda dim: 0.0)  # fully on, as it was here
     monkeypatch.setattr(frame, "_cleanness", lambda cnr: 1.0)
     assert ours > f1(seg.segment(image), t.labels) + 0.2
+
+
+def test_on_noisy_images_a_sharp_membrane_leaves_the_smoothing_uncapped(monkeypatch):
+    """14-px cells at SNR 4, 8-bit, membranes +-50 % along their length (family
+    ``notum_real_snr_4``: main 0.594, naive 0.942). Their 1.2-px blur reads 1.63 px wide
+    on cells read as 11-12 px, and the width cap left 0.5-0.8 px of smoothing: noise
+    splits. On noisy images only the width beyond the 1.6 px a
+    sharp membrane reads counts (``_TOTAL_REL_NOISY``): 1357 -> 808 cells for 845 here, F1
+    0.593 -> 0.907 (naive 0.871; family 2 seeds 0.594 -> 0.950, naive 0.942; 6 seeds 0.936,
+    naive 0.933)."""
+    from segtopo.segment import frame
+
+    t = synthetic.voronoi_tissue((320, 384), cell_diameter=14, seed=5)
+    image = synthetic.render_membrane(t.labels, noise=1 / 4, blur_sigma=1.2, illumination=0.5,
+                                      membrane_variation=0.5, dtype=np.uint8, seed=5)
+    labels = seg.segment(image)
+    ours = f1(labels, t.labels)
+    assert ours >= 0.89, ours
+    assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels) + 0.02
+    monkeypatch.setattr(frame, "_TOTAL_REL_NOISY", 1e9)  # the cap of clean images only
+    capped = seg.segment(image)
+    assert capped.max() > labels.max() + 300
+    assert ours > f1(capped, t.labels) + 0.2

@@ -30,11 +30,13 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    (``skimage.segmentation.watershed``). Measured on the imaging-condition
    family (``benchmarks/bench_segment_family.py``): SNR 2 F1 0.943 -> 0.982,
    10-px cells 0.942 -> 0.967, with the embryo frames unchanged. A wide membrane
-   caps the smoothing (``sigma**2 + width**2 <= (D / 6.44)**2``), but never below
-   ``min(sigma, 4.5 / cnr)`` px, the smoothing that keeps pixel noise out of the seeds
-   (noisy 14-px cells with membranes varying along their length, family
-   ``notum_real_like``: the cap took the smoothing to 0.7 px and noise split cells,
-   F1 0.614 -> 0.920; it never binds at the embryo's or the wing discs' noise).
+   caps the smoothing (``sigma**2 + width**2 <= (D / 6.44)**2``: the two add up, and
+   would fill small cells); on noisy images (contrast-to-noise ratio 6 and below, linear
+   up to 10) only the width beyond the 1.6 px a sharp membrane reads counts, against
+   ``(D / 7.75)**2``: noise needs the smoothing more than a blur does (noisy 14-px cells
+   with membranes varying along their length, family ``notum_real_like`` /
+   ``notum_real_snr_4``: the cap left 0.5-0.8 px and noise split cells, F1 0.614 / 0.594
+   -> 0.927 / 0.950; the embryo frames and the wing discs are clean, as before).
 3. *Clean-up*: neighbouring regions whose shared boundary is brighter than
    the mean of their two interior levels (each the mean of its darker half) by
    less than ``merge_threshold`` x
@@ -53,7 +55,10 @@ The algorithm; every scale derives from the expected cell diameter ``D``
    0.52 and below) and a merge threshold down to 2/3 of ``merge_threshold``: the
    smoothing that suits the typical membrane erases the dim ones, and the merge joins
    their cells (family ``foreign_like`` F1 0.977 -> 0.992; only with the default
-   ``smoothing``).
+   ``smoothing``). The rule scales with the same cleanness (off at a contrast-to-noise
+   ratio of 6 and below): in noise the dimmest boundaries read dim whatever the
+   membranes, and less smoothing and merging split cells (``uneven_snr_3``, 20-px cells
+   at SNR 3 with uneven membranes: F1 0.412 -> 0.951).
 4. *Manual corrections* (optional), applied to the coarse cells.
 5. *Fine pass* at full resolution: every cell is eroded to a core
    (``D / 24`` px, plus ``k // 2``) and only the band between cores is flooded

@@ -29,6 +29,7 @@ from segtopo.segment.vertices import _resolve_vertices
 from segtopo.segment.watershed import (
     _FINE_REL,
     _LINE_FRAC,
+    _RIDGE_WIDTH_SLACK,
     _add_lines,
     _auto_seeds,
     _band_watershed,
@@ -53,7 +54,7 @@ _SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL on clean images ...
 _SMOOTH_REL_NOISY = 10  # ... and diameter / _SMOOTH_REL_NOISY on noisy ones:
 _CNR_NOISY, _CNR_CLEAN = 6.0, 10.0  # contrast-to-noise ratios of the two ends (linear between)
 _TOTAL_REL = 6.44  # smoothing and membrane width add up to at most diameter / _TOTAL_REL
-_NOISE_FLOOR = 4.5  # ... but that cap never takes it below _NOISE_FLOOR / contrast-to-noise px
+_TOTAL_REL_NOISY = 7.75  # ... on noisy images, less the width a sharp membrane reads
 
 
 def segment(
@@ -95,10 +96,10 @@ def segment(
     smoothing : float, optional
         Gaussian sigma of the smoothing before seeding (pixels, or microns with
         ``pixel_size``); default ``cell_diameter / 10`` to ``/ 12`` from the image's
-        contrast-to-noise ratio, less for wide membranes (but not below what keeps the
-        noise out of the seeds) and where the dimmest membranes are far dimmer than the
-        typical one (steps 2-3 of the package documentation; ``merge_threshold`` is then
-        lowered too); at least 0.7 px.
+        contrast-to-noise ratio, less for wide membranes (on noisy images only for the
+        width beyond a sharp membrane's) and, on clean images, where the dimmest
+        membranes are far dimmer than the typical one (steps 2-3 of the package
+        documentation; ``merge_threshold`` is then lowered too); at least 0.7 px.
     h : float
         Seed depth (h-minima) in units of the local membrane contrast: minima
         of the smoothed image less deep than ``h`` do not start a cell.
@@ -256,15 +257,17 @@ def _segment_image(
     diameter = float(max(diameter, 3.0))
     fn = _flat_crop(f, diameter)
     width = _membrane_width(f, diameter, fn)  # also widens the fine pass's ridge map
-    floor, cnr = 0.7, np.inf
+    cnr = np.inf
     if smoothing is None:
         cnr = _contrast_to_noise(f, diameter, fn)
         sigma = diameter / _smoothing_rel(cnr)
         # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
         room = (diameter / _TOTAL_REL) ** 2 - width**2
-        # ... but never below what keeps the pixel noise out of the seeds
-        floor = max(floor, min(sigma, _noise_floor(cnr)))
-        sigma = max(floor, min(sigma, np.sqrt(max(room, 0.0))))
+        # on noisy images the width a sharp membrane reads (the ridge map's slack) does
+        # not count, the total is tighter: noise needs the smoothing more than a blur
+        noisy = (diameter / _TOTAL_REL_NOISY) ** 2 - (width**2 - _RIDGE_WIDTH_SLACK**2)
+        room = max(room, (1.0 - _cleanness(cnr)) * noisy)
+        sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing
     if min_area is None:
@@ -286,24 +289,10 @@ def _segment_image(
         vertices=resolve_vertices,
         adapt=smoothing is None,
         width=width,
-        floor=floor,
         clean=_cleanness(cnr),
         slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
         if seeds is None else False,
     )
-
-
-def _noise_floor(cnr: float) -> float:
-    """The least coarse smoothing (px) that keeps pixel noise out of the seeds.
-
-    Smoothing by ``s`` px leaves pixel noise of ``1 / (2 sqrt(pi) s)`` of its spread, so
-    the smoothing a noise level needs goes as ``1 / cnr`` (the contrast-to-noise ratio of
-    :func:`_contrast_to_noise`), whatever the cell size. The width cap and the dim-membrane
-    rule, which lower the smoothing, stop there. ``_NOISE_FLOOR`` was chosen on the family
-    benchmark (``notum_real_like`` needs >= 1 px at cnr 4.4; ``blur_3.0``, cnr 3.4, keeps
-    the 1.33-1.36 px of its cap; README).
-    """
-    return _NOISE_FLOOR / cnr if cnr > 0 else 0.0
 
 
 def _smoothing_rel(cnr: float) -> float:
@@ -318,8 +307,10 @@ def _smoothing_rel(cnr: float) -> float:
 
 
 def _cleanness(cnr: float) -> float:
-    """0 for a noisy image (contrast-to-noise ratio <= ``_CNR_NOISY``), 1 for a clean one
-    (>= ``_CNR_CLEAN``), linear between."""
+    """How clean an image is, from its contrast-to-noise ratio: 0 to 1.
+
+    0 at ``_CNR_NOISY`` and below, 1 at ``_CNR_CLEAN`` and above, linear between.
+    """
     return float(np.clip((cnr - _CNR_NOISY) / (_CNR_CLEAN - _CNR_NOISY), 0.0, 1.0))
 
 
@@ -352,7 +343,7 @@ def _dim_ramp(dim: float) -> float:
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
     vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False, width=0.0,
-    floor=0.7, clean=1.0,
+    clean=1.0,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -387,7 +378,7 @@ def _segment(
         # ... on clean images only: in noise, the dimmest boundaries read dim whatever the
         # membranes, and less smoothing and merging split cells (`_cleanness`)
         t = 1.0 - clean * (1.0 - _dim_ramp(_dim_boundaries(lab, fs)))
-        low = max(_DIM_FLOOR * k, floor)  # the floor of the coarse smoothing, in pixels
+        low = _DIM_FLOOR * k  # the floor of the coarse smoothing, in pixels
         if t < 1 and sigma > low:
             # ... and merging must spare them: a lower threshold (noise splits read near 0)
             lab, fs = coarse(low + t * (sigma - low),
