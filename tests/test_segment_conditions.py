@@ -181,6 +181,15 @@ def test_a_blurred_membrane_widens_the_fine_ridge_map(monkeypatch):
                                   watershed._ridge_map(fn, 22.0))
 
 
+def _uneven_membranes(shape, diameter, *, snr, seed):
+    """An 8-bit notum-like tissue whose membranes vary +-50 % along their length (the
+    family's ``notum_real_*`` / ``uneven_snr_3``): ``(tissue, image)``."""
+    t = synthetic.voronoi_tissue(shape, cell_diameter=diameter, seed=seed)
+    return t, synthetic.render_membrane(t.labels, noise=1 / snr, blur_sigma=1.2,
+                                        illumination=0.5, membrane_variation=0.5,
+                                        dtype=np.uint8, seed=seed)
+
+
 def test_noisy_small_cells_with_uneven_membranes_are_not_split_by_noise(monkeypatch):
     """The real notum's failure (issue 13: cells split by membranes that are not there):
     14-px cells, SNR 3, 8-bit, membranes varying +-50 % along their length. The width
@@ -191,9 +200,7 @@ def test_noisy_small_cells_with_uneven_membranes_are_not_split_by_noise(monkeypa
     family ``notum_real_like``, 2 seeds: 0.614 -> 0.927, naive 0.905)."""
     from segtopo.segment import frame
 
-    t = synthetic.voronoi_tissue((240, 280), cell_diameter=14, seed=4)
-    image = synthetic.render_membrane(t.labels, noise=1 / 3, blur_sigma=1.2, illumination=0.5,
-                                      membrane_variation=0.5, dtype=np.uint8, seed=4)
+    t, image = _uneven_membranes((240, 280), 14, snr=3, seed=4)
     labels = seg.segment(image)
     ours = f1(labels, t.labels)
     assert ours >= 0.85, ours
@@ -264,9 +271,7 @@ def test_the_dim_membrane_rule_stays_off_on_noisy_images(monkeypatch):
     and below): 0.584 with it forced on here, 0.896 off, as without the rule."""
     from segtopo.segment import frame
 
-    t = synthetic.voronoi_tissue((240, 280), cell_diameter=20, seed=2)
-    image = synthetic.render_membrane(t.labels, noise=1 / 3, blur_sigma=1.2, illumination=0.5,
-                                      membrane_variation=0.5, dtype=np.uint8, seed=2)
+    t, image = _uneven_membranes((240, 280), 20, snr=3, seed=2)
     labels = seg.segment(image)
     ours = f1(labels, t.labels)
     assert ours >= 0.88, ours
@@ -288,9 +293,7 @@ def test_on_noisy_images_a_sharp_membrane_leaves_the_smoothing_uncapped(monkeypa
     naive 0.933)."""
     from segtopo.segment import frame
 
-    t = synthetic.voronoi_tissue((320, 384), cell_diameter=14, seed=5)
-    image = synthetic.render_membrane(t.labels, noise=1 / 4, blur_sigma=1.2, illumination=0.5,
-                                      membrane_variation=0.5, dtype=np.uint8, seed=5)
+    t, image = _uneven_membranes((320, 384), 14, snr=4, seed=5)
     labels = seg.segment(image)
     ours = f1(labels, t.labels)
     assert ours >= 0.89, ours
