@@ -179,3 +179,126 @@ def test_a_blurred_membrane_widens_the_fine_ridge_map(monkeypatch):
     fn = np.random.default_rng(0).standard_normal((64, 64)).astype(np.float32)
     np.testing.assert_array_equal(watershed._ridge_map(fn, 22.0, 1.85),
                                   watershed._ridge_map(fn, 22.0))
+
+
+def _uneven_membranes(shape, diameter, *, snr, seed):
+    """An 8-bit notum-like tissue whose membranes vary +-50 % along their length (the
+    family's ``notum_real_*`` / ``uneven_snr_3``): ``(tissue, image)``."""
+    t = synthetic.voronoi_tissue(shape, cell_diameter=diameter, seed=seed)
+    return t, synthetic.render_membrane(t.labels, noise=1 / snr, blur_sigma=1.2,
+                                        illumination=0.5, membrane_variation=0.5,
+                                        dtype=np.uint8, seed=seed)
+
+
+def test_noisy_small_cells_with_uneven_membranes_are_not_split_by_noise(monkeypatch):
+    """The real notum's failure (issue 13: cells split by membranes that are not there):
+    14-px cells, SNR 3, 8-bit, membranes varying +-50 % along their length. The width
+    cap (smoothing^2 + width^2 <= (D / 6.44)^2) took the smoothing to its 0.7-px floor
+    on cells read as 11-12 px with 1.6-px membranes, and noise minima seeded extra cells.
+    On noisy images only the width beyond the 1.6 px a sharp membrane reads counts now
+    (``_TOTAL_REL_NOISY``): F1 0.717 -> 0.877 here, 636 -> 455 cells for 480 (naive 0.843;
+    family ``notum_real_like``, 2 seeds: 0.614 -> 0.927, naive 0.905)."""
+    from segtopo.segment import frame
+
+    t, image = _uneven_membranes((240, 280), 14, snr=3, seed=4)
+    labels = seg.segment(image)
+    ours = f1(labels, t.labels)
+    assert ours >= 0.85, ours
+    assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels)
+    monkeypatch.setattr(frame, "_TOTAL_REL_NOISY", 1e9)  # the rule before: one cap
+    split = seg.segment(image)
+    assert split.max() > labels.max() + 100  # noise splits: more cells, not fewer
+    assert ours > f1(split, t.labels) + 0.1
+
+
+def _ridge_of(lab, level=1.0):
+    """A ridge map with ``level`` on every boundary pixel of ``lab`` and -0.5 elsewhere."""
+    edge = (ndi.maximum_filter(lab, 3) != ndi.minimum_filter(lab, 3))
+    return np.where(edge, level, -0.5).astype(np.float32)
+
+
+def test_a_fine_boundary_with_no_membrane_under_it_is_merged():
+    """After the fine pass: a boundary across a cell (the ridge map reads as inside cells
+    along it) merges its two halves; a boundary as dark but between two cells that meet
+    at three-fold vertices (a pinched union) and ordinary membranes stay."""
+    from segtopo.segment.watershed import _merge_flat
+
+    lab = synthetic.hexagonal_tissue((200, 240), cell_diameter=30, membrane=False).labels
+    lab = lab.astype(np.int32)
+    g = _ridge_of(lab)
+    a = int(lab[100, 120])
+    ys, xs = np.nonzero(lab == a)
+    b = int(lab[100, xs.max() + 2])  # the neighbour to the right
+    top = int(lab.max()) + 1
+    split = lab.copy()
+    split[(lab == a) & (np.indices(lab.shape)[0] > ys.mean())] = top  # no ridge under it
+    # and the membrane between a's neighbours c, d below: as dark as the cytoplasm
+    c, d = int(lab[160, 120]), int(lab[160, xs.max() + 14])
+    assert len({a, b, c, d, 0}) == 5
+    dim = (ndi.binary_dilation(lab == c, iterations=2) & ndi.binary_dilation(lab == d,
+                                                                             iterations=2))
+    g[dim] = -0.5
+    merged = _merge_flat(split, g)
+    assert merged[ys.min() + 2, int(xs.mean())] == merged[ys.max() - 2, int(xs.mean())]
+    assert len(np.unique(merged)) == len(np.unique(lab))  # only the split went
+    assert len(np.unique(merged[(lab == c) | (lab == d)])) == 2
+
+
+@pytest.mark.realdata
+def test_embryo_cells_split_with_no_membrane_are_whole_again():
+    """Embryo frame 1: a false split of a manual cell (a boundary across it with no
+    membrane under it, README "Measured accuracy") that the coarse merge step kept; the
+    fine pass merges its two halves; F1 0.949 -> 0.951."""
+    from test_segment import EMBRYO
+
+    if not EMBRYO.is_dir():
+        pytest.skip(f"real data not available ({EMBRYO} is absent)")
+    import tifffile
+
+    raw = tifffile.imread(EMBRYO / "image_data" / "CropStack20001.tif")
+    manual = tifffile.imread(EMBRYO / "first_few_frames" / "Segment_0_001.tif")
+    ours = seg.segment(raw)
+    cell = ours[manual == manual[154, 56]]
+    assert np.bincount(cell).max() >= 0.9 * cell.size
+
+
+def test_the_dim_membrane_rule_stays_off_on_noisy_images(monkeypatch):
+    """20-px cells, SNR 3, 8-bit, membranes varying +-50 % along their length: in noise the
+    dimmest tenth of the boundaries reads under half the typical one whatever the
+    membranes (0.49-0.51 here), and the dim-membrane rule's lower smoothing and merge
+    threshold split the cells (family ``uneven_snr_3``: F1 0.412 before, naive 0.936).
+    The rule now scales with the image's cleanness (0 at a contrast-to-noise ratio of 6
+    and below): 0.584 with it forced on here, 0.896 off, as without the rule."""
+    from segtopo.segment import frame
+
+    t, image = _uneven_membranes((240, 280), 20, snr=3, seed=2)
+    labels = seg.segment(image)
+    ours = f1(labels, t.labels)
+    assert ours >= 0.88, ours
+    assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels) + 0.03
+    monkeypatch.setattr(frame, "_dim_ramp", lambda dim: 1.0)  # the rule off: the same
+    np.testing.assert_array_equal(seg.segment(image), labels)
+    monkeypatch.setattr(frame, "_dim_ramp", lambda dim: 0.0)  # fully on, as it was here
+    monkeypatch.setattr(frame, "_cleanness", lambda cnr: 1.0)
+    assert ours > f1(seg.segment(image), t.labels) + 0.2
+
+
+def test_on_noisy_images_a_sharp_membrane_leaves_the_smoothing_uncapped(monkeypatch):
+    """14-px cells at SNR 4, 8-bit, membranes +-50 % along their length (family
+    ``notum_real_snr_4``: main 0.594, naive 0.942). Their 1.2-px blur reads 1.63 px wide
+    on cells read as 11-12 px, and the width cap left 0.5-0.8 px of smoothing: noise
+    splits. On noisy images only the width beyond the 1.6 px a
+    sharp membrane reads counts (``_TOTAL_REL_NOISY``): 1357 -> 808 cells for 845 here, F1
+    0.593 -> 0.907 (naive 0.871; family 2 seeds 0.594 -> 0.950, naive 0.942; 6 seeds 0.936,
+    naive 0.933)."""
+    from segtopo.segment import frame
+
+    t, image = _uneven_membranes((320, 384), 14, snr=4, seed=5)
+    labels = seg.segment(image)
+    ours = f1(labels, t.labels)
+    assert ours >= 0.89, ours
+    assert ours > f1(naive(image, seg.estimate_cell_diameter(image)), t.labels) + 0.02
+    monkeypatch.setattr(frame, "_TOTAL_REL_NOISY", 1e9)  # the cap of clean images only
+    capped = seg.segment(image)
+    assert capped.max() > labels.max() + 300
+    assert ours > f1(capped, t.labels) + 0.2

@@ -30,6 +30,7 @@ from segtopo.segment.vertices import _resolve_vertices, _vertex_decisions
 from segtopo.segment.watershed import (
     _FINE_REL,
     _LINE_FRAC,
+    _RIDGE_WIDTH_SLACK,
     _add_lines,
     _auto_seeds,
     _band_watershed,
@@ -43,6 +44,7 @@ from segtopo.segment.watershed import (
     _flat_crop,
     _flatten,
     _membrane_width,
+    _merge_flat,
     _merge_weak,
     _open_lines,
     _restore_vanished,
@@ -53,6 +55,7 @@ _SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL on clean images ...
 _SMOOTH_REL_NOISY = 10  # ... and diameter / _SMOOTH_REL_NOISY on noisy ones:
 _CNR_NOISY, _CNR_CLEAN = 6.0, 10.0  # contrast-to-noise ratios of the two ends (linear between)
 _TOTAL_REL = 6.44  # smoothing and membrane width add up to at most diameter / _TOTAL_REL
+_TOTAL_REL_NOISY = 7.75  # ... on noisy images, less the width a sharp membrane reads
 
 
 def segment(
@@ -94,9 +97,11 @@ def segment(
         The image has dark membranes on bright cells.
     smoothing : float, optional
         Gaussian sigma of the smoothing before seeding (pixels, or microns with
-        ``pixel_size``); default ``cell_diameter / 12`` (at least 0.7 px), less
-        where the dimmest membranes are far dimmer than the typical one (step 3 of
-        the package documentation; ``merge_threshold`` is then lowered too).
+        ``pixel_size``); default ``cell_diameter / 10`` to ``/ 12`` from the image's
+        contrast-to-noise ratio, less for wide membranes (on noisy images only for the
+        width beyond a sharp membrane's) and, on clean images, where the dimmest
+        membranes are far dimmer than the typical one (steps 2-3 of the package
+        documentation; ``merge_threshold`` is then lowered too); at least 0.7 px.
     h : float
         Seed depth (h-minima) in units of the local membrane contrast: minima
         of the smoothed image less deep than ``h`` do not start a cell.
@@ -278,10 +283,16 @@ def _segment_image(
     diameter = float(max(diameter, 3.0))
     fn = _flat_crop(f, diameter)
     width = _membrane_width(f, diameter, fn)  # also widens the fine pass's ridge map
+    cnr = np.inf
     if smoothing is None:
-        sigma = diameter / _smoothing_rel(_contrast_to_noise(f, diameter, fn))
+        cnr = _contrast_to_noise(f, diameter, fn)
+        sigma = diameter / _smoothing_rel(cnr)
         # the membrane's own blur adds to the smoothing: together at most D / _TOTAL_REL
         room = (diameter / _TOTAL_REL) ** 2 - width**2
+        # on noisy images the width a sharp membrane reads (the ridge map's slack) does
+        # not count, the total is tighter: noise needs the smoothing more than a blur
+        noisy = (diameter / _TOTAL_REL_NOISY) ** 2 - (width**2 - _RIDGE_WIDTH_SLACK**2)
+        room = max(room, (1.0 - _cleanness(cnr)) * noisy)
         sigma = max(0.7, min(sigma, np.sqrt(max(room, 0.0))))
     else:
         sigma = smoothing
@@ -304,6 +315,7 @@ def _segment_image(
         vertices=resolve_vertices,
         adapt=smoothing is None,
         width=width,
+        clean=_cleanness(cnr),
         slivers=(edge_slivers if isinstance(edge_slivers, str) else bool(edge_slivers))
         if seeds is None else False,
     )
@@ -316,8 +328,16 @@ def _smoothing_rel(cnr: float) -> float:
     ones less, or small cells among large ones merge. Chosen on the family benchmark and
     the embryo frames together (``benchmarks/bench_segment_family.py``, README).
     """
-    t = np.clip((cnr - _CNR_NOISY) / (_CNR_CLEAN - _CNR_NOISY), 0.0, 1.0)
+    t = _cleanness(cnr)
     return float(_SMOOTH_REL_NOISY + t * (_SMOOTH_REL - _SMOOTH_REL_NOISY))
+
+
+def _cleanness(cnr: float) -> float:
+    """How clean an image is, from its contrast-to-noise ratio: 0 to 1.
+
+    0 at ``_CNR_NOISY`` and below, 1 at ``_CNR_CLEAN`` and above, linear between.
+    """
+    return float(np.clip((cnr - _CNR_NOISY) / (_CNR_CLEAN - _CNR_NOISY), 0.0, 1.0))
 
 
 _DIM_LOW, _DIM_HIGH = 0.52, 0.58  # weakest-decile boundary / typical boundary: the ramp
@@ -349,6 +369,7 @@ def _dim_ramp(dim: float) -> float:
 def _segment(
     f, *, diameter, sigma, h, merge_threshold, min_area, seeds, mask, corr, edge_fragments, lines,
     vertices=False, slivers=False, merge_shape=True, puncta=False, adapt=False, width=0.0,
+    clean=1.0,
 ):
     """The pipeline of :func:`segment` on a validated float32 image: ``(labels, ridge)``."""
     from skimage.segmentation import watershed
@@ -380,7 +401,9 @@ def _segment(
     if adapt and seeds is None:
         # membranes much dimmer than the typical one in places: the smoothing that suits
         # the typical membrane erases the dim ones, and their two cells share one seed
-        t = _dim_ramp(_dim_boundaries(lab, fs))
+        # ... on clean images only: in noise, the dimmest boundaries read dim whatever the
+        # membranes, and less smoothing and merging split cells (`_cleanness`)
+        t = 1.0 - clean * (1.0 - _dim_ramp(_dim_boundaries(lab, fs)))
         low = _DIM_FLOOR * k  # the floor of the coarse smoothing, in pixels
         if t < 1 and sigma > low:
             # ... and merging must spare them: a lower threshold (noise splits read near 0)
@@ -394,6 +417,8 @@ def _segment(
     r = max(1, round(diameter / _FINE_REL)) + k // 2
     cores = _cores(lab, r)
     lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
+    if merge_shape and seeds is None:
+        lab = _merge_flat(lab, g)  # false splits the fine pass shows with no membrane
     paint = None
     if corr is not None and corr.any():
         # corrections act on the cells the user saw; only what they free is flooded again
