@@ -8,7 +8,7 @@ from test_segment import matched
 from segtopo import segment as seg
 from segtopo import synthetic
 from segtopo.segment.frame import _smoothing_rel
-from segtopo.segment.watershed import _contrast_to_noise, _membrane_width, _open_lines
+from segtopo.segment.watershed import _contrast_to_noise, _membrane_width, _open_lines, _spots
 
 
 def f1(pred, truth):
@@ -137,6 +137,50 @@ def test_line_openings_remove_blobs_and_keep_lines():
     assert np.array_equal(out[10, 7:33], img[10, 7:33])
     assert out[25:28, 20:23].max() == 0.0
 
+
+
+def test_spots_are_found_off_the_membrane_network_only():
+    """A bright punctum inside a cell is a spot; a bead of the same brightness on a
+    membrane and a bright vertex are on the ridge network and are not."""
+    yy, xx = np.mgrid[0:120, 0:120]
+    img = ((yy % 20 == 0) | (xx % 20 == 0)).astype(np.float32)  # 20-px cells
+    img[60, 50] = 3.0  # a bead on a membrane
+    img[40, 40] = 3.0  # a bright vertex
+    img = ndi.gaussian_filter(img, 1.0)
+    img += 0.6 * np.exp(-((yy - 70) ** 2 + (xx - 90) ** 2) / (2 * 1.2**2)).astype(np.float32)
+    found = _spots(img, 20.0, 2)
+    assert found[70, 90]  # the punctum, 10 px from every membrane
+    assert not found[55:66, 45:56].any() and not found[35:46, 35:46].any()
+
+
+def puncta_image(seed):
+    """20-px cells with two bright cytoplasmic puncta per cell (Gaussian spots of sigma
+    1.2 px, 1.5 x the membrane contrast, at least 3 px inside a cell): the family
+    benchmark's ``puncta`` condition."""
+    t = synthetic.voronoi_tissue((240, 280), cell_diameter=20, seed=seed)
+    img = synthetic.render_membrane(t.labels, seed=seed).astype(np.float64)
+    mem = ndi.binary_dilation(t.labels == 0) | (
+        ndi.maximum_filter(t.labels, 3) != ndi.minimum_filter(t.labels, 3))
+    contrast = np.median(img[mem]) - np.median(img[~mem])
+    inside = np.flatnonzero(ndi.distance_transform_edt(~mem) >= 3)
+    rng = np.random.default_rng(seed)
+    spots = np.zeros(img.shape)
+    spots.ravel()[rng.choice(inside, 2 * int(t.labels.max()), replace=False)] = 1.0
+    spots = ndi.gaussian_filter(spots, 1.2) * 2 * np.pi * 1.2**2
+    return np.clip(img + 1.5 * contrast * spots, 0, 65535).astype(np.uint16), t
+
+
+def test_a_boundary_across_a_punctum_is_no_membrane(monkeypatch):
+    """A punctum anchors a false boundary across its cell, which then reads bright on the
+    fine ridge map; off the membrane network, its pixels do not count as membrane and the
+    two pieces merge (0.852 observed; 0.804 with every spot counted, 0.744 with no
+    puncta rule at all)."""
+    image, t = puncta_image(2)
+    ours = f1(seg.segment(image), t.labels)
+    monkeypatch.setattr("segtopo.segment.frame._spots",
+                        lambda fn, diameter, k: np.zeros(fn.shape, bool))
+    counted = f1(seg.segment(image), t.labels)
+    assert ours > 0.83 and ours > counted + 0.03, (ours, counted)
 
 
 def test_membranes_dim_in_stretches_get_less_smoothing_and_a_lower_merge_threshold(

@@ -49,6 +49,7 @@ from segtopo.segment.watershed import (
     _open_lines,
     _restore_vanished,
     _ridge_map,
+    _spots,
 )
 
 _SMOOTH_REL = 12  # smoothing sigma = diameter / _SMOOTH_REL on clean images ...
@@ -126,7 +127,11 @@ def segment(
         puncta, vesicles) are cut down to their surroundings before seeding, by the union
         of linear openings; membranes, lines longer than that, are kept. Without it a
         punctum or a chain of them splits its cell (family benchmark ``puncta``: cell F1
-        0.806 -> 0.837, README). Off in movies until it is measured on tracking.
+        0.806 -> 0.837, README). And, with ``merge_shape``, compact bright spots off the
+        membrane network (:func:`segtopo.segment.watershed._spots`) do not count as
+        membrane when the fine pass decides which of its boundaries have none under them,
+        so a cell cut across a punctum is made whole again (0.863 -> 0.897; the embryo
+        frames unchanged). Off in movies until it is measured on tracking.
     seeds : (M, N) ndarray of int, optional
         User seed labels (0 = none); each positive label grows into one cell.
         Replaces the automatic seeds; merging of weak boundaries is then off.
@@ -418,7 +423,10 @@ def _segment(
     cores = _cores(lab, r)
     lab = _band_watershed(g, _restore_vanished(lab, cores), mask)
     if merge_shape and seeds is None:
-        lab = _merge_flat(lab, g)  # false splits the fine pass shows with no membrane
+        # false splits the fine pass shows with no membrane; a bright punctum on the
+        # boundary is no membrane either (off the ridge network), and does not count
+        gm = np.where(_spots(fn, diameter, k), np.minimum(g, 0), g) if puncta else g
+        lab = _merge_flat(lab, gm)
     paint = None
     if corr is not None and corr.any():
         # corrections act on the cells the user saw; only what they free is flooded again

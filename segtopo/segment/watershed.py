@@ -73,15 +73,26 @@ def _membrane_width(f: np.ndarray, diameter: float, fn: np.ndarray | None = None
     """
     fn = _flat_crop(f, diameter) if fn is None else fn
     fs = _blur(fn, _WIDTH_SIGMA)
-    gy, gx = np.gradient(fs)
-    gyy, gyx = np.gradient(gy)
-    _, gxx = np.gradient(gx)
-    across = 0.5 * (gxx + gyy) - np.sqrt(0.25 * (gxx - gyy) ** 2 + gyx**2)
+    across, _ = _curvatures(fs)
     ridge = (fs > np.percentile(fs, 92)) & (across < 0)
     if not ridge.any():
         return 0.0
     s2 = float(np.median((fs - np.median(fs))[ridge] / -across[ridge]))
     return float(np.sqrt(max(s2 - _WIDTH_SIGMA**2, 0.0)))
+
+
+def _curvatures(fs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two eigenvalues of the Hessian of ``fs`` per pixel, ``(lower, higher)``.
+
+    On a bright ridge the lower one is the curvature across it (strongly negative) and the
+    higher one about 0; on a compact bright spot both are strongly negative.
+    """
+    gy, gx = np.gradient(fs)
+    gyy, gyx = np.gradient(gy)
+    _, gxx = np.gradient(gx)
+    mean = 0.5 * (gxx + gyy)
+    spread = np.sqrt(0.25 * (gxx - gyy) ** 2 + gyx**2)
+    return mean - spread, mean + spread
 
 
 def _coarse_factor(diameter: float) -> int:
@@ -133,6 +144,50 @@ def _open_lines(fs: np.ndarray, length: int) -> np.ndarray:
         o = cv2.morphologyEx(fs, cv2.MORPH_OPEN, ker, borderType=cv2.BORDER_REPLICATE)
         out = o if out is None else np.maximum(out, o, out=out)
     return out
+
+
+_SPOT_SIGMA = 1.2  # px: the puncta detector reads the Hessian of the image smoothed this much
+_SPOT_DEPTH = 0.25  # a spot curves down both ways by more than this x a membrane's across
+_SPOT_RIDGE = 0.5  # ridge pixels: curving down across by more than this x a membrane's ...
+_SPOT_PIECE = 0.6  # ... a spot off the network: its ridge piece under this x diameter**2 / 4 px
+_SPOT_LINE = 0.7  # ... and no line of this x the diameter through it stays bright ...
+_SPOT_LEVEL = 0.5  # ... above this share of the way from cytoplasm to membrane
+_SPOT_GROW = 2  # px the spots are widened by
+
+
+def _spots(fn: np.ndarray, diameter: float, k: int) -> np.ndarray:
+    """Compact bright spots off the membrane network (cytoplasmic puncta): a mask.
+
+    A spot curves down in both directions (both Hessian eigenvalues of the image smoothed
+    by ``_SPOT_SIGMA`` below ``-_SPOT_DEPTH`` x the typical curvature across a membrane, its
+    5th percentile); a membrane only across. Of those, kept are the ones off the ridge
+    network: the connected piece of spot and ridge pixels is small (a bead on a membrane,
+    a three-fold vertex, joins the long membranes around it), and no line of ``_SPOT_LINE``
+    x the diameter through the spot stays brighter than halfway to the membrane level (the
+    union of linear openings, on the coarse grid of factor ``k``: a membrane bead keeps
+    the line along its membrane). Widened by ``_SPOT_GROW`` px.
+    """
+    s = _blur(fn, _SPOT_SIGMA)
+    across, along = _curvatures(s)
+    typical = -float(np.percentile(across[::2, ::2], 5))  # a quarter of the pixels is plenty
+    spot = along < -_SPOT_DEPTH * typical
+    if typical <= 0 or not spot.any():
+        return np.zeros(fn.shape, bool)
+    piece, _ = ndi.label(spot | (across < -_SPOT_RIDGE * typical))
+    small = np.bincount(piece.ravel()) < _SPOT_PIECE * diameter**2 / 4
+    small[0] = False
+    spot &= small[piece]
+    blobs, n = ndi.label(spot)
+    if n == 0:
+        return spot
+    opened = _open_lines(_block_reduce(s, k), round(_SPOT_LINE * diameter / k))
+    lo, hi = np.percentile(opened, [30, 95])
+    yy, xx = np.nonzero(spot)  # few pixels: the brightest line through each, per blob
+    level = np.full(n + 1, -np.inf, np.float32)
+    np.maximum.at(level, blobs[yy, xx], opened[yy // k, xx // k])
+    spot = (level < lo + _SPOT_LEVEL * (hi - lo))[blobs] & spot
+    size = 2 * _SPOT_GROW + 1
+    return cv2.dilate(spot.view(np.uint8), np.ones((size, size), np.uint8)) > 0
 
 
 def _auto_seeds(fs: np.ndarray, h: float) -> np.ndarray:
