@@ -530,6 +530,16 @@ def _vertex_tags(vertices) -> list:
     """Tifffile ``extratags`` carrying a vertex-decision table as JSON (none for None)."""
     if vertices is None:
         return []
+    return [(VERTEX_TAG, "s", 0, vertex_decisions_json(vertices), True)]
+
+
+def vertex_decisions_json(vertices) -> str:
+    """A vertex-decision table as the JSON text :func:`write_labels` stores.
+
+    The same text goes into a label TIFF's tag :data:`VERTEX_TAG` and into the sidecar
+    ``segtopo run`` writes beside an OME-Zarr label image; read back by
+    :func:`vertex_decisions_from_json`.
+    """
     import json
 
     from segtopo import _columns as C
@@ -545,44 +555,34 @@ def _vertex_tags(vertices) -> list:
         for r in vertices[[*ints, C.SHORT_EDGE, C.SHORT_EDGE_SE, C.AMBIGUOUS]].itertuples(
             index=False, name=None)
     ]
-    text = json.dumps({"format": _VERTEX_FORMAT, "version": 1,
+    return json.dumps({"format": _VERTEX_FORMAT, "version": 1,
                        "columns": list(C.VERTEX_COLUMNS), "rows": rows},
                       separators=(",", ":"))
-    return [(VERTEX_TAG, "s", 0, text, True)]
 
 
-def read_vertex_decisions(path):
-    """The vertex decisions ``segtopo segment`` stored in a 2-D label TIFF, or None.
+def vertex_decisions_from_json(text):
+    """The table of :func:`vertex_decisions_json` text, or None when it is not one.
 
-    ``segment(image, return_vertices=True)`` decides from the raw image which candidate
-    four-cell vertices are resolved; :func:`write_labels` (``vertices=``) stores that
-    table in the file (private tag :data:`VERTEX_TAG`, JSON), so that
-    ``topology.cell_table(labels, vertices=read_vertex_decisions(path))`` flags as the
-    raw image decided without it. None for a file without them (any other TIFF, a
-    stack, a PNG, a folder), or whose entry cannot be read.
-
-    Returns
-    -------
-    vertices : DataFrame or None
-        Columns :data:`segtopo._columns.VERTEX_COLUMNS`.
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> from segtopo import _columns as C
+    >>> v = pd.DataFrame([[1, 2, 3, 4, 1, 1.5, 0.25, False]], columns=list(C.VERTEX_COLUMNS))
+    >>> back = vertex_decisions_from_json(vertex_decisions_json(v))
+    >>> back.equals(v.astype(back.dtypes))
+    True
+    >>> vertex_decisions_from_json("not json") is None
+    True
     """
     import json
 
     import pandas as pd
-    import tifffile
 
     from segtopo import _columns as C
 
-    path = Path(path)
-    if not path.is_file() or path.suffix.lower() not in (".tif", ".tiff"):
-        return None
     try:
-        with tifffile.TiffFile(path) as tif:
-            tag = tif.pages.first.tags.get(VERTEX_TAG)  # most files: no tag, done
-            if tag is None or len(tif.pages) != 1:
-                return None
-            data = json.loads(tag.value)
-    except (OSError, ValueError, tifffile.TiffFileError):
+        data = json.loads(text)
+    except (TypeError, ValueError):
         return None
     if not isinstance(data, dict) or data.get("format") != _VERTEX_FORMAT:
         return None
@@ -592,6 +592,38 @@ def read_vertex_decisions(path):
     ints = [C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D, C.CONTACT]
     return table.astype({**dict.fromkeys(ints, np.int64), C.SHORT_EDGE: float,
                          C.SHORT_EDGE_SE: float, C.AMBIGUOUS: bool})
+
+
+def read_vertex_decisions(path):
+    """The vertex decisions ``segtopo segment`` stored in a 2-D label TIFF, or None.
+
+    ``segment(image, return_vertices=True)`` decides from the raw image which candidate
+    four-cell vertices are resolved; :func:`write_labels` (``vertices=``) stores that
+    table in the file (private tag :data:`VERTEX_TAG`, JSON), so that
+    ``topology.cell_table(labels, vertices=read_vertex_decisions(path))`` flags as the
+    raw image decided without it. ``segtopo run`` stores them the same way in the
+    ``labels.tif`` of a single raw image. None for a file without them (any other TIFF,
+    a stack, a PNG, a folder), or whose entry cannot be read.
+
+    Returns
+    -------
+    vertices : DataFrame or None
+        Columns :data:`segtopo._columns.VERTEX_COLUMNS`.
+    """
+    import tifffile
+
+    path = Path(path)
+    if not path.is_file() or path.suffix.lower() not in (".tif", ".tiff"):
+        return None
+    try:
+        with tifffile.TiffFile(path) as tif:
+            tag = tif.pages.first.tags.get(VERTEX_TAG)  # most files: no tag, done
+            if tag is None or len(tif.pages) != 1:
+                return None
+            text = tag.value
+    except (OSError, ValueError, tifffile.TiffFileError):
+        return None
+    return vertex_decisions_from_json(text)
 
 
 def write_labels(path, labels, *, imagej: bool = True, pixel_size: float | None = None,

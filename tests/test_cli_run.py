@@ -183,3 +183,64 @@ def test_run_segments_a_movie_as_segment_stack_does(tmp_path, capsys, shared_dat
     expected = np.stack(list(segment_stack(frames)))
     assert ran.shape == expected.shape
     assert np.array_equal(ran, expected)
+
+
+def _segment_and_measure(img: Path, folder: Path) -> Path:
+    folder.mkdir()
+    assert main(["segment", os.fspath(img), "-o", os.fspath(folder / "l.tif")]) == 0
+    assert main(["measure", os.fspath(folder / "l.tif"), "-o", os.fspath(folder / "cells.csv"),
+                 "--cedh", os.fspath(folder / "cedh.csv")]) == 0
+    return folder
+
+
+@pytest.fixture(scope="module")
+def one_image(tmp_path_factory):
+    """A single raw image, and what `segtopo segment` + `segtopo measure` make of it."""
+    import tifffile
+
+    from segtopo import synthetic
+
+    d = tmp_path_factory.mktemp("one_image")
+    t = synthetic.voronoi_tissue((300, 360), cell_diameter=20, seed=3)
+    tifffile.imwrite(d / "img.tif", synthetic.render_membrane(t.labels, noise=1 / 8, seed=3))
+    return d / "img.tif", _segment_and_measure(d / "img.tif", d / "cli")
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_run_on_one_image_gives_the_tables_of_segment_and_measure(tmp_path, capsys, one_image,
+                                                                  workers):
+    # the same labels (single-image defaults, no temporal layer), the raw image's vertex
+    # decisions stored in labels.tif as `segment` stores them, and the cell table and
+    # CEDH flagged from them: the same bytes, whatever the number of workers
+    import numpy as np
+    import tifffile
+
+    from segtopo import io
+
+    img, cli = one_image
+    out = tmp_path / "out"
+    assert main(["run", os.fspath(img), "-o", os.fspath(out), "--workers", workers]) == 0
+    capsys.readouterr()
+    assert np.array_equal(tifffile.imread(out / "labels.tif"), tifffile.imread(cli / "l.tif"))
+    decided = io.read_vertex_decisions(out / "labels.tif")
+    assert decided is not None and (~decided.ambiguous).sum() >= 5
+    pd.testing.assert_frame_equal(decided, io.read_vertex_decisions(cli / "l.tif"))
+    for name in ("cells.csv", "cedh.csv"):
+        assert (out / name).read_bytes() == (cli / name).read_bytes(), name
+    cells = pd.read_csv(out / "cells.csv")
+    assert cells.ambiguous_vertex.any() and not cells.ambiguous_vertex.all()
+
+
+def test_run_on_one_image_with_zarr_labels_keeps_the_decisions_beside_them(tmp_path, capsys,
+                                                                          one_image):
+    img, cli = one_image
+    out = tmp_path / "out"
+    argv = ["run", os.fspath(img), "-o", os.fspath(out), "--workers", "1"]
+    assert main([*argv, "--labels-format", "zarr"]) == 0
+    assert (out / "labels.ome.zarr").is_dir() and (out / "labels.vertices.json").is_file()
+    assert (out / "cells.csv").read_bytes() == (cli / "cells.csv").read_bytes()
+    # back to TIFF labels: the sidecar goes with the store, the tag carries the decisions
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert not (out / "labels.vertices.json").exists()
+    assert (out / "cells.csv").read_bytes() == (cli / "cells.csv").read_bytes()

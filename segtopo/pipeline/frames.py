@@ -265,13 +265,17 @@ def segment_window(task: dict) -> list[tuple]:
         (per frame: dict of its ``correction`` and ``mask``, when the stack has them),
         ``options`` (keyword arguments of
         ``segment``), ``drift`` (also compute the drift between consecutive frames),
-        ``lead`` (the first frame is the previous window's last: dropped from the result).
+        ``lead`` (the first frame is the previous window's last: dropped from the result),
+        ``single`` (the one frame of a single image: segmented as :func:`segtopo.segment.
+        segment` segments it, with its vertex decisions).
 
     Returns
     -------
     list of (labels, ridge, drift, fixed)
         :func:`segtopo.segment.segment_frames` of the window, the labels sent as uint16
         when they fit (half the bytes; :func:`temporal_pass` makes them int32 again).
+        With ``single``: ``[(labels, vertices)]``, ``segment(frame, return_vertices=True)``
+        (the single-image defaults, no temporal layer; what ``segtopo segment`` writes).
     """
     from segtopo import segment as S
 
@@ -281,6 +285,10 @@ def segment_window(task: dict) -> list[tuple]:
         from segtopo import ngff
 
         frames = list(ngff.iter_frames(**task["read"]))
+    if task.get("single"):
+        (frame,), (extra,) = frames, task["extras"]
+        lab, vertices = S.segment(frame, **task["options"], **extra, return_vertices=True)
+        return [(_packed(lab), vertices)]
     per_frame = {key: [e.get(key) for e in task["extras"]] for key in ("correction", "mask")
                  if any(key in e for e in task["extras"])}
     previous = None
@@ -319,7 +327,8 @@ def table_chunk(task: dict):
     masks or None), ``pixel_size``, ``options`` (keyword arguments of
     :func:`segtopo.topology.cell_table`), optionally ``measure`` (keyword arguments of
     :func:`segtopo.track.tracker.measure_frame`: the first step of tracking, which needs
-    no state, done here too). Returns one DataFrame; with ``measure``, the DataFrame and
+    no state, done here too), optionally ``vertices`` (the vertex decisions of frame 0,
+    ``cell_table(vertices=)``). Returns one DataFrame; with ``measure``, the DataFrame and
     the list of measured frames.
     """
     import pandas as pd
@@ -334,7 +343,9 @@ def table_chunk(task: dict):
     if labels is None:
         labels = _label_pages(task["labels"], task["start"], task["stop"])
     measure = task.get("measure")
-    shared = measure is not None and task["masks"] is None and _same_table(task, measure)
+    vertices = task.get("vertices")  # of frame 0 (a single raw image), or None
+    shared = measure is not None and task["masks"] is None and vertices is None \
+        and _same_table(task, measure)
     if measure is not None:
         from segtopo.track.tracker import measure_frame
     for t, lab, m in zip(range(task["start"], task["stop"]), labels, masks, strict=True):
@@ -346,6 +357,6 @@ def table_chunk(task: dict):
             continue
         tables.append(T.cell_table(lab, frame=t, pixel_size=task["pixel_size"],
                                    mask=None if m is None else np.asarray(m) != 0,
-                                   **task["options"]))
+                                   vertices=vertices if t == 0 else None, **task["options"]))
     table = pd.concat(tables, ignore_index=True)
     return table if measure is None else (table, measured)

@@ -81,15 +81,27 @@ class _LabelOverflow(Exception):
 _LABEL_FILES = {"tiff": "labels.tif", "zarr": "labels.ome.zarr"}
 """The labels output of a stack, by ``labels_format``."""
 
+_VERTEX_SIDECAR = "labels.vertices.json"
+"""The vertex decisions of a single raw image whose labels are ``labels.ome.zarr`` (a TIFF
+carries them in its tag ``io.VERTEX_TAG``; the store has no place read by other tools)."""
+
 
 def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: int, shape,
-                       dtype=np.uint16, stack: Stack | None = None) -> None:
+                       dtype=np.uint16, stack: Stack | None = None, vertices=None) -> None:
     """Stream label frames into one compressed TIFF (one page per frame), atomically.
 
     A ``path`` ending in ``.zarr`` is written as an OME-Zarr label image instead
     (:func:`segtopo.ngff.write_labels`, with the stack's pixel size and frame interval).
+    ``vertices``: the vertex decisions of a single image (one frame), stored as
+    ``segtopo segment`` stores them (the TIFF tag ``io.VERTEX_TAG``; beside a store, the
+    sidecar :data:`_VERTEX_SIDECAR`) and read back by :func:`_vertex_decisions`.
     """
     import tifffile
+
+    from segtopo import io
+
+    if vertices is not None and n_frames != 1:
+        raise ValueError("vertex decisions are stored with a single image only")
 
     top = np.iinfo(dtype).max
 
@@ -114,17 +126,33 @@ def _write_label_stack(path: Path, frames: Iterable[np.ndarray], *, n_frames: in
         ngff.write_labels(path, pages(), n_frames=n_frames, shape=shape, dtype=dtype,
                           pixel_size=stack.pixel_size if stack else None,
                           frame_interval=stack.frame_interval if stack else None, image=image)
+        if vertices is not None:
+            write_bytes(path.parent / _VERTEX_SIDECAR,
+                        io.vertex_decisions_json(vertices).encode())
         return
     full = (n_frames, *shape) if n_frames > 1 else tuple(shape)
     axes = "TYX" if n_frames > 1 else "YX"
-    from segtopo.io import ome_label_metadata  # an OME-TIFF, compressed, with its calibration
-
     key = f"segtopo labels {stack.name if stack else path.name} {full} {np.dtype(dtype)}"
-    meta = ome_label_metadata(axes, stack.pixel_size if stack else None,
-                              stack.frame_interval if stack else None, key)
+    meta = io.ome_label_metadata(axes, stack.pixel_size if stack else None,  # an OME-TIFF,
+                                 stack.frame_interval if stack else None, key)  # compressed
     with atomic_path(path) as tmp:
         tifffile.imwrite(tmp, pages(), shape=full, dtype=dtype, compression="zlib",
-                         photometric="minisblack", ome=True, metadata=meta)
+                         photometric="minisblack", ome=True, metadata=meta,
+                         extratags=io._vertex_tags(vertices))
+
+
+def _vertex_decisions(path: Path):
+    """The vertex decisions stored with a labels output (:func:`_write_label_stack`), or None."""
+    if not path.name.endswith(".zarr"):
+        from segtopo import io
+
+        return io.read_vertex_decisions(path)
+    side = path.parent / _VERTEX_SIDECAR
+    if not side.is_file():
+        return None
+    from segtopo import io
+
+    return io.vertex_decisions_from_json(side.read_text())
 
 
 def _labels_path(folder: Path) -> Path:
@@ -224,12 +252,35 @@ def _segment_tasks(stack: Stack, kw: dict, *, window: int, drift: bool) -> Itera
 
 
 def _labels_output(stack: Stack, folder: Path, kw: dict) -> Path:
-    """Where the labels go (``_labels_format`` of the stage's parameters); drop the other."""
+    """Where the labels go (``_labels_format`` of the stage's parameters); drop the other.
+
+    Also drops an earlier run's vertex sidecar (:data:`_VERTEX_SIDECAR`).
+    """
     fmt = kw.pop("_labels_format", "tiff")
     for other, name in _LABEL_FILES.items():
         if other != fmt:
             _remove(folder / name)
+    _remove(folder / _VERTEX_SIDECAR)
     return folder / _LABEL_FILES[fmt]
+
+
+def _segment_single(stack: Stack, out: Path, kw: dict, submit) -> list[str]:
+    """A single raw image (one frame), segmented as ``segtopo segment`` segments it.
+
+    ``segment(frame, return_vertices=True)`` on a worker (the single-image defaults, no
+    temporal layer); the labels are written with the raw image's vertex decisions, which
+    the topology stage reads back (:func:`_vertex_decisions`), so that ``segtopo run`` and
+    ``segtopo segment`` + ``segtopo measure`` give the same cell table.
+    """
+    from segtopo.pipeline import frames as F
+
+    task = {**next(_segment_tasks(stack, kw, window=1, drift=False)), "single": True}
+    ((lab, vertices),) = next(F.ordered(submit, F.segment_window, [task]))
+    lab = np.asarray(lab).astype(np.int32, copy=False)
+    wide = lab.size and int(lab.max()) > np.iinfo(np.uint16).max
+    _write_label_stack(out, [lab], n_frames=1, shape=stack.shape, stack=stack,
+                       dtype=np.uint32 if wide else np.uint16, vertices=vertices)
+    return [out.name] + ([_VERTEX_SIDECAR] if out.name.endswith(".zarr") else [])
 
 
 def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None, stream=None) -> list[str]:
@@ -244,6 +295,8 @@ def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None, stream=None) -
 
     out = _labels_output(stack, folder, kw)
     submit, in_flight, cluster = (None, 1, False) if pool is None else (*pool, False)[:3]
+    if stack.n_frames == 1:  # never streamed (:func:`_streamed`)
+        return _segment_single(stack, out, kw, submit)
 
     def frames(listeners=None):
         # a time-lapse is segmented as one (streamed): daughters of rounded, dividing cells
@@ -300,7 +353,11 @@ def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
     chunk = F.CLUSTER_WINDOW if cluster else F.TABLE_CHUNK
     mask = _aux_frames(stack.mask, stack.n_frames)
     masks = _per_frame(mask, stack.n_frames)
-    path = os.fspath(_labels_path(folder))
+    path = _labels_path(folder)
+    # a single raw image: the vertex decisions its segmentation stored (None for labels
+    # read as they are, and for stacks: flagged from the label geometry)
+    vertices = _vertex_decisions(path) if stack.n_frames == 1 and labels is None else None
+    path = os.fspath(path)
     given = None if labels is None else iter(labels)
 
     def tasks():
@@ -310,6 +367,8 @@ def _run_topology(stack: Stack, folder: Path, kw: dict, pool=None,
             task = {"start": a, "stop": b, "pixel_size": stack.pixel_size,
                     "masks": None if all(m is None for m in ms) else ms, "options": kw,
                     "measure": None if measured is None else measured[1]}
+            if vertices is not None:
+                task["vertices"] = vertices
             if given is None:
                 task["labels"] = path
             else:  # sent as uint16 when they fit, int32 again on the worker
@@ -659,8 +718,8 @@ def _streamed(stack: Stack, stages: list[str], valid: Callable) -> list[str]:
 
     ``valid(stage)``: the stage's cache record, or None when it is to be computed.
     """
-    if stages[0] != "segment" or valid("segment") is not None:
-        return []
+    if stages[0] != "segment" or valid("segment") is not None or stack.n_frames == 1:
+        return []  # a single image: its cell table reads the vertex decisions of its labels
     return [s for s in _STREAMED if s in stages and not (s == "track" and stack.lineage)
             and valid(s) is None]
 
