@@ -354,13 +354,18 @@ def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None
                 "time (its frames in order, streamed); pooled tables and the report here")
     frames = sum(s.n_frames for s in plan.stacks)
     lines = [f"how the work is split: the frames of {'each' if n > 1 else 'the'} stack "
-             f"({frames} frames) over {where}:"]
-    if any(plan.stages[s.name][0] == "segment" for s in plan.stacks):
+             f"({frames} frame{'s' if frames != 1 else ''}) over {where}:"]
+    segmented = [s for s in plan.stacks if plan.stages[s.name][0] == "segment"]
+    movies = any(s.n_frames > 1 for s in segmented)
+    if movies:
         win = _frames(F.CLUSTER_WINDOW if scheduler else F.WINDOW, "windows")
         lines.append(f"  segment   in {win} on the workers (with the drift between their "
                      "frames); the temporal pass (mitotic daughters) here, in frame order "
                      "(sequential: its state reaches back over all frames); a stack with "
                      "one correction mask per frame in one window (its marks carry forward)")
+    if any(s.n_frames == 1 for s in segmented):
+        lines.append("  segment   a single image on a worker, as 'segtopo segment' segments it; "
+                     "its vertex decisions are kept with the labels for its cell table")
     chunks = _frames(F.CLUSTER_WINDOW if scheduler else F.TABLE_CHUNK, "chunks")
     lines.append(f"  topology  cell tables in {chunks} on the workers "
                  "(with tracking's first step, measuring each frame), written here in frame "
@@ -374,8 +379,10 @@ def describe_split(plan: Plan, *, workers: int = 1, scheduler: str | None = None
     if rest:
         lines.append(f"  {', '.join(rest)} here, sequential (cheap beside segmentation; "
                      "tracking links frame t to t+1 in order)")
-    lines.append("  pipelined: the labels go frame by frame to the cell tables and tracking "
-                 "as the temporal pass makes them, while the workers segment later frames")
+    if movies or not segmented:
+        lines.append("  pipelined: the labels go frame by frame to the cell tables and "
+                     "tracking as the temporal pass makes them, while the workers segment "
+                     "later frames")
     lines.append(f"  at most {F.IN_FLIGHT} tasks in flight per worker and {F.QUEUE} frames "
                  "queued per stage: memory does not grow with the number of frames")
     return "\n".join(lines)
