@@ -15,7 +15,9 @@ the level of stacks. Its frame-wise work is spread instead:
   frame in time order, with the drifts the workers measured. The labels are the serial
   run's, byte for byte: the same functions on the same arrays. A stack with one correction
   mask per frame is segmented as one stream instead (marks carried forward from frame to
-  frame cross every window's start), and the plan says so.
+  frame cross every window's start), and the plan says so. A single image (a stack of
+  one frame) is one task, ``segment(frame, return_vertices=True)`` as ``segtopo segment``
+  runs it (no temporal layer), its vertex decisions written with its labels.
 * **topology**: cell tables of chunks of frames, computed on the workers, concatenated in
   frame order.
 * tracking, sigma_n, a_n and CEDH run in the main process, sequentially (they are cheap

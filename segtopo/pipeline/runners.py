@@ -286,6 +286,10 @@ def _segment_single(stack: Stack, out: Path, kw: dict, submit) -> list[str]:
 def _run_segment(stack: Stack, folder: Path, kw: dict, pool=None, stream=None) -> list[str]:
     """Segment a raw stack into ``labels.tif`` (or ``labels.ome.zarr``).
 
+    A time-lapse as :func:`segtopo.segment.segment_stack` segments it; a single image (one
+    frame) as :func:`segtopo.segment.segment` does, with its vertex decisions
+    (:func:`_segment_single`).
+
     ``pool``: spread windows of frames over workers (:mod:`segtopo.pipeline.frames`);
     ``stream``: a :class:`segtopo.pipeline.frames.Broadcast` given every frame's labels
     (int32) as they are made, closed at the end (abandoned if the labels are written
