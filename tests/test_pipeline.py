@@ -21,7 +21,7 @@ import tifffile
 import segtopo
 from segtopo import pipeline, segment, stats
 from segtopo._validate import InputError
-from segtopo.pipeline import batch, runners
+from segtopo.pipeline import batch, stage_segment
 
 sys.path.insert(0, os.fspath(Path(__file__).resolve().parent))
 import _pipeline_data as D  # noqa: E402
@@ -380,7 +380,7 @@ def test_stacks_are_streamed_frame_by_frame(tmp_path, monkeypatch):
             live[0] -= 1
 
     frames_read = []
-    real_iter = runners._iter_raw_frames
+    real_iter = stage_segment._iter_raw_frames
 
     def tracking_iter(stack):
         for i, f in enumerate(real_iter(stack)):
@@ -388,7 +388,7 @@ def test_stacks_are_streamed_frame_by_frame(tmp_path, monkeypatch):
             yield f
 
     monkeypatch.setattr(segment, "_segment_image", counting)
-    monkeypatch.setattr(runners, "_iter_raw_frames", tracking_iter)
+    monkeypatch.setattr(stage_segment, "_iter_raw_frames", tracking_iter)
     D.raw_timelapse(tmp_path / "long.tif", seed=5, n_frames=6)
     p = _scene(tmp_path, '[scene]\nskip = ["figures", "track"]\n[[inputs]]\npath = "long.tif"\n'
                          f"[segment]\ncell_diameter = {D.DIAMETER}\n")

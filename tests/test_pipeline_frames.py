@@ -15,7 +15,7 @@ from segtopo import pipeline
 from segtopo.cli import main
 from segtopo.pipeline import frames as F
 from segtopo.pipeline.plan import Stack
-from segtopo.pipeline.runners import _run_segment
+from segtopo.pipeline.stage_segment import _run_segment
 from segtopo.segment import segment_stack
 
 
@@ -174,7 +174,7 @@ def test_labels_written_again_feed_the_stages_from_the_file(movie, serial, tmp_p
                                                             monkeypatch):
     # more labels than uint16 holds: the labels are written again as uint32, the stream
     # to tracking and the cell tables is abandoned and they read the file instead
-    from segtopo.pipeline import runners as R
+    from segtopo.pipeline import stage_segment as R
 
     write = R._write_label_stack
 
@@ -212,7 +212,7 @@ def test_figures_drawn_on_the_workers_are_the_serial_bytes(movie, serial, tmp_pa
     # workers, the GIF and PNG written here: the bytes of the serial figures
     import shutil
 
-    from segtopo.pipeline.runners import _run_figures
+    from segtopo.pipeline.stage_figures import _run_figures
 
     out = tmp_path / "out"
     shutil.copytree(movie.parent, tmp_path / "in")

@@ -218,7 +218,7 @@ def test_temporal_must_be_a_boolean():
 def test_pipeline_segments_a_time_lapse_as_one(tmp_path):
     tifffile = pytest.importorskip("tifffile")
     from segtopo.pipeline.plan import Stack
-    from segtopo.pipeline.runners import _run_segment
+    from segtopo.pipeline.stage_segment import _run_segment
 
     images, up, nb, _ = _movie()
     path = tmp_path / "movie.tif"

@@ -56,7 +56,13 @@ Modules (one per part of a run):
 - :mod:`segtopo.pipeline.scene`: reading and checking scene files;
 - :mod:`segtopo.pipeline.plan`: the stacks of a scene and the stages each needs;
 - :mod:`segtopo.pipeline.cache`: content keys and cache records;
-- :mod:`segtopo.pipeline.runners`: the per-stack stage runners (in worker processes);
+- :mod:`segtopo.pipeline.runners`: running one stack's stages in order (the registry of
+  stage runners, their cache keys, streaming between stages; in worker processes);
+- :mod:`segtopo.pipeline.stack_files`: a stack's raw frames and input labels read, its labels
+  output written and read;
+- :mod:`segtopo.pipeline.stage_segment`, :mod:`segtopo.pipeline.stage_tables`,
+  :mod:`segtopo.pipeline.stage_figures`: the stage runners (segment / labels; topology,
+  cedh, track, sigma, a_n; figures);
 - :mod:`segtopo.pipeline.frames`: frame-parallel work on one stack (windows, ordered results);
 - :mod:`segtopo.pipeline.summary`: batch-level stages (pooled tables, models, simulations);
 - :mod:`segtopo.pipeline.batch`: executing a batch (workers, lock, progress, ``run_batch``).

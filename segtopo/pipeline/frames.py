@@ -24,7 +24,7 @@ the level of stacks. Its frame-wise work is spread instead:
   beside segmentation, and tracking links frame t to t+1 in order).
 * **figures**: the overlay and the time-lapse animation's pictures, in one part per
   worker, are drawn on the workers from the stack's outputs and written by the main
-  process (:func:`segtopo.pipeline.runners.figure_part`).
+  process (:func:`segtopo.pipeline.stage_figures.figure_part`).
 
 The stages are pipelined: the labels the temporal pass yields go, frame by frame, to the
 ``labels.tif`` writer and to the stages that read them (:class:`Broadcast`): the cell
@@ -336,7 +336,7 @@ def table_chunk(task: dict):
     import pandas as pd
 
     from segtopo import topology as T
-    from segtopo.pipeline.runners import _label_pages
+    from segtopo.pipeline.stack_files import _label_pages
 
     _one_opencv_thread()
     tables, measured = [], []

@@ -17,8 +17,9 @@ from segtopo import _columns as C
 from segtopo._atomic import save_figure, write_csv, write_json
 from segtopo.pipeline.cache import _CACHE, _SUMMARY, _drop_record, _valid_record, _write_record
 from segtopo.pipeline.plan import Plan
-from segtopo.pipeline.runners import _for_plot, _json_clean, _read_cells
 from segtopo.pipeline.scene import _jsonable
+from segtopo.pipeline.stage_figures import _for_plot
+from segtopo.pipeline.stage_tables import _read_cells
 from segtopo.pipeline.stages import stage_available
 
 
@@ -72,7 +73,7 @@ def _pool(outdir: Path, plan: Plan, ok: list[str], params: dict) -> list[str]:
         g["stacks"] = len(sig)
         write_csv(summary / "sigma.csv", g)
         write_json(summary / "sigma_fit.json",
-                   _json_clean({**stats.fit_sigma(g, confidence=conf), "stacks": len(sig)}))
+                   _jsonable({**stats.fit_sigma(g, confidence=conf), "stacks": len(sig)}))
         written += ["sigma.csv", "sigma_fit.json"]
     an = [n for n in ok if (_stack_folder(outdir, plan, n) / "a_n.csv").is_file()
           and "a_n" in plan.stages.get(n, [])]
@@ -191,7 +192,7 @@ def _lambda_test(summary: Path, obs, classes, spec: dict, fit) -> None:
             fit = CMP.fit_model(obs, "proliferation", classes=classes,
                                 params=dict(spec["params"].get("proliferation", {})))
     test = CMP.compare_lambda(fit, sfit)
-    write_json(summary / "lambda_test.json", _json_clean(
+    write_json(summary / "lambda_test.json", _jsonable(
         {**test, "model": "proliferation",
          "model_description": "sigma-weighted proliferation: dividing cells chosen with "
                               "weight sigma_n = exp(lambda n)"}))
