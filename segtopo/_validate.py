@@ -48,6 +48,16 @@ def check_unknown_keys(given: Iterable[str], valid: Iterable[str], *, where_: st
         )
 
 
+def check_vertex_table(vertices) -> None:
+    """Raise InputError unless ``vertices`` has the columns of a vertex-decision table."""
+    from segtopo._columns import VERTEX_COLUMNS
+
+    missing = [c for c in VERTEX_COLUMNS if c not in vertices.columns]
+    if missing:
+        raise InputError(f"vertex decisions lack the columns {missing}; expected "
+                         f"{list(VERTEX_COLUMNS)} (segment(..., return_vertices=True))")
+
+
 def check_positive(value, *, name: str, allow_zero: bool = False) -> float:
     """Return ``value`` as float, raising InputError unless it is finite and > 0 (>= 0)."""
     import numpy as np

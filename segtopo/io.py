@@ -37,7 +37,13 @@ from segtopo._tissue_analyzer import (  # noqa: F401 (_pair_set: the tests' orac
     skeleton_from_labels,
     write_tissue_analyzer,
 )
-from segtopo._validate import InputError, check_choice, check_labels, check_positive
+from segtopo._validate import (
+    InputError,
+    check_choice,
+    check_labels,
+    check_positive,
+    check_vertex_table,
+)
 
 __all__ = [
     "ImageInfo",
@@ -533,6 +539,13 @@ def _vertex_tags(vertices) -> list:
     return [(VERTEX_TAG, "s", 0, vertex_decisions_json(vertices), True)]
 
 
+def _vertex_ints() -> list[str]:
+    """The integer columns of a vertex-decision table: the four labels and the contact."""
+    from segtopo import _columns as C
+
+    return [C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D, C.CONTACT]
+
+
 def vertex_decisions_json(vertices) -> str:
     """A vertex-decision table as the JSON text :func:`write_labels` stores.
 
@@ -544,11 +557,8 @@ def vertex_decisions_json(vertices) -> str:
 
     from segtopo import _columns as C
 
-    missing = [c for c in C.VERTEX_COLUMNS if c not in vertices.columns]
-    if missing:
-        raise InputError(f"vertex decisions lack the columns {missing}; expected "
-                         f"{list(C.VERTEX_COLUMNS)} (segment(..., return_vertices=True))")
-    ints = [C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D, C.CONTACT]
+    check_vertex_table(vertices)
+    ints = _vertex_ints()
     rows = [
         [*map(int, r[:5]), *(None if not np.isfinite(x) else round(float(x), 4)
                              for x in r[5:7]), bool(r[7])]
@@ -589,7 +599,7 @@ def vertex_decisions_from_json(text):
     if data.get("columns") != list(C.VERTEX_COLUMNS):
         return None
     table = pd.DataFrame(data["rows"], columns=list(C.VERTEX_COLUMNS))
-    ints = [C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D, C.CONTACT]
+    ints = _vertex_ints()
     return table.astype({**dict.fromkeys(ints, np.int64), C.SHORT_EDGE: float,
                          C.SHORT_EDGE_SE: float, C.AMBIGUOUS: bool})
 

@@ -29,7 +29,13 @@ import pandas as pd
 from scipy import ndimage as ndi
 
 from segtopo import _columns as C
-from segtopo._validate import InputError, check_labels, check_positive, check_same_shape
+from segtopo._validate import (
+    InputError,
+    check_labels,
+    check_positive,
+    check_same_shape,
+    check_vertex_table,
+)
 
 __all__ = [
     "neighbor_pairs",
@@ -229,10 +235,7 @@ def _resolved_vertices(vertices, uniq, top: int, bg: int, min_contact: int,
     """
     if vertices is None or len(vertices) == 0:
         return set(), 0
-    missing = [c for c in C.VERTEX_COLUMNS if c not in vertices.columns]
-    if missing:
-        raise InputError(f"vertex decisions lack the columns {missing}; expected "
-                         f"{list(C.VERTEX_COLUMNS)} (segment(..., return_vertices=True))")
+    check_vertex_table(vertices)
     quad = vertices[[C.LABEL_A, C.LABEL_B, C.LABEL_C, C.LABEL_D]].to_numpy(np.int64)
     n = vertices[C.CONTACT].to_numpy(np.int64)
     ok = ~vertices[C.AMBIGUOUS].to_numpy(bool) & (n >= min_contact) & (n <= max_contact)

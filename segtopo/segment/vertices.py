@@ -49,6 +49,17 @@ def _sorted_contacts(lab: np.ndarray):
     return ia, ib, codes, first, counts, top
 
 
+def _picked(first: np.ndarray, n: np.ndarray, ia: np.ndarray, ib: np.ndarray, w: int):
+    """The contacts ``first[i]:first[i] + n[i]`` of every pair ``i``, one after another.
+
+    Returns ``(pick, pts)``: their indices into ``ia`` / ``ib`` and their midpoints
+    (K, 2: y, x; the midpoint of the two pixels of each contact).
+    """
+    pick = np.repeat(first, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+    pts = np.c_[(ia[pick] // w + ib[pick] // w) / 2.0, (ia[pick] % w + ib[pick] % w) / 2.0]
+    return pick, pts
+
+
 def _short_contacts(lab: np.ndarray, max_contact: int, contacts=None):
     """Pairs of cells touching by at most ``max_contact`` pixel contacts.
 
@@ -63,12 +74,10 @@ def _short_contacts(lab: np.ndarray, max_contact: int, contacts=None):
     short = counts <= max_contact
     start, stop = first[short], first[short] + counts[short]
     n = counts[short]
-    pick = np.repeat(start, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
-    my = (ia[pick] // w + ib[pick] // w) / 2.0
-    mx = (ia[pick] % w + ib[pick] % w) / 2.0
+    _, mid = _picked(start, n, ia, ib, w)
     group = np.repeat(np.arange(len(n)), n)
-    cy = np.bincount(group, my, len(n)) / np.maximum(n, 1)
-    cx = np.bincount(group, mx, len(n)) / np.maximum(n, 1)
+    cy = np.bincount(group, mid[:, 0], len(n)) / np.maximum(n, 1)
+    cx = np.bincount(group, mid[:, 1], len(n)) / np.maximum(n, 1)
     a, b = codes[short] // (top + 1), codes[short] % (top + 1)
     return a, b, cy, cx, start, stop, ia, ib, codes
 
@@ -358,9 +367,8 @@ def _fit_vertices(lab, g, abcd, centre, diameter, contacts):
     pa, pb = abcd[:, [0, 0, 1, 1]].ravel(), abcd[:, [2, 3, 2, 3]].ravel()
     pos = np.searchsorted(codes, np.minimum(pa, pb) * (top + 1) + np.maximum(pa, pb))
     n = counts[pos]
-    pick = np.repeat(first[pos], n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))
+    pick, pts = _picked(first[pos], n, ia, ib, w)
     edge = np.repeat(np.arange(4 * nv), n)
-    pts = np.c_[(ia[pick] // w + ib[pick] // w) / 2.0, (ia[pick] % w + ib[pick] % w) / 2.0]
     # B's side of each line: away from A for A-C and A-D (B lies across the vertex from
     # A), B's own side for B-C and B-D; the pixel of that side's cell in each contact
     ref = abcd[:, [2, 3, 1, 1]].ravel()
